@@ -1,0 +1,1 @@
+"""The simulated FOFRO plant and its MAVLink link to the flight controller."""

@@ -1,0 +1,93 @@
+"""The paper's closed loop in one process (Fig. 4): reference → STSMC → allocation → plant.
+
+No MAVLink and no sockets: this is the reproduction of Section VI and the in-process
+benchmark. The controller and the plant each get their own airframe instance.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fofro_fc import airframe as airframe_mod
+from fofro_fc import paper
+from fofro_fc.airframe import Airframe
+from fofro_fc.control import PoseController, StsmcGains, paper_attitude_gains, paper_position_gains
+from fofro_fc.reference import EulerReferenceGenerator
+from sim_bridge.plant import Disturbances, RigidBodyPlant, initial_state
+
+# Columns of timeseries.csv, in the paper's frames (ENU/FLU); see issue 2.
+COLUMNS = (
+    "t", "X", "Y", "Z", "Xd", "Yd", "Zd",
+    "q0", "q1", "q2", "q3", "q0d", "q1d", "q2d", "q3d",
+    "Fx", "Fy", "Fz", "Mx", "My", "Mz",
+    *(f"Omega{i}" for i in range(1, 13)),
+)  # fmt: skip
+SLIDING_COLUMNS = ("S1", "S2", "S3", "Sp1", "Sp2", "Sp3")
+
+
+@dataclass
+class PaperRun:
+    """The recorded run: one row per ``record_every`` steps.
+
+    Attributes:
+        table: shape (rows, len(COLUMNS)), columns as :data:`COLUMNS`.
+        sliding: shape (rows, 6): attitude S (45) then position S' (56).
+        steps: control steps executed.
+    """
+
+    table: np.ndarray
+    sliding: np.ndarray
+    steps: int
+    dt_s: float
+    columns: tuple[str, ...] = field(default=COLUMNS)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.table[:, self.columns.index(name)]
+
+
+def run_paper_scenario(
+    duration_s: float = paper.DURATION_S,
+    record_every: int = 10,
+    controller_airframe: Airframe | None = None,
+    plant_airframe: Airframe | None = None,
+    attitude_gains: StsmcGains | None = None,
+    position_gains: StsmcGains | None = None,
+    disturbances: Disturbances | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> PaperRun:
+    """Fly Section VI in process and record every ``record_every``-th step (10 ms default)."""
+    dt = paper.DT_S
+    ctl_af = controller_airframe or airframe_mod.paper()
+    plant_af = plant_airframe or airframe_mod.paper()
+    controller = PoseController(
+        ctl_af, attitude_gains or paper_attitude_gains(), position_gains or paper_position_gains(), dt
+    )
+    plant = RigidBodyPlant(plant_af, initial_state(), disturbances or Disturbances(), dt_s=dt)
+    state = plant.state
+    # Prefilter states start at the vehicle's initial state, at rest (ERRATA 13).
+    reference = EulerReferenceGenerator(
+        (state[0], state[1], state[2]), (0.0, 0.0, 0.0), paper.PREFILTER_ORDER,
+        paper.PREFILTER_CUTOFF_HZ, dt,
+    )
+    steps = round(duration_s / dt)
+    rows: list[list[float]] = []
+    sliding: list[tuple[float, ...]] = []
+    pos_cmd, euler_cmd = paper.position_command_enu_m, paper.euler_command_rad
+    for k in range(steps + 1):
+        t = k * dt
+        ref = reference.step(pos_cmd(t), euler_cmd(t))
+        out = controller.update(state, ref)
+        if k % record_every == 0:
+            rows.append([
+                t, state[0], state[1], state[2], *ref.pos_enu_m, *state[6:10], *ref.q_d,
+                *out.force_flu_n, *out.torque_flu_nm, *out.rotor_speeds,
+            ])
+            sliding.append((*controller.attitude.sliding, *controller.position.sliding))
+            if progress is not None and k % 1000 == 0:
+                progress(t)
+        if k < steps:
+            state = plant.step(out.rotor_speeds)
+    return PaperRun(np.array(rows), np.array(sliding), steps, dt)
