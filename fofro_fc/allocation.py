@@ -15,7 +15,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from fofro_fc.airframe import ROTOR_PAIRS, Airframe, float_rows, matvec6
+from fofro_fc.airframe import Airframe, float_rows, matvec6
 from fofro_fc.quaternion import Vec3
 
 RotorSpeeds = tuple[float, ...]
@@ -57,8 +57,6 @@ class PairwiseOptimalAllocator(ControlAllocator):
     def __init__(self, airframe: Airframe) -> None:
         super().__init__(airframe)
         self._gamma_inverse = float_rows(np.linalg.inv(airframe.gamma()))
-        # Rotor indices (0-based) of each pair, in the row order of Γ⁻¹.
-        self._pairs = tuple((j - 1, k - 1) for j, k in ROTOR_PAIRS)
 
     def pair_differences(self, force_flu_n: Vec3, torque_flu_nm: Vec3) -> tuple[float, ...]:
         """c = Γ⁻¹ [F_a; M_a] of eq. (23): ``Ω_j² - Ω_{j+2}²`` for each pair."""
@@ -69,12 +67,21 @@ class PairwiseOptimalAllocator(ControlAllocator):
         if not math.isfinite(sum(c)):
             check_wrench(force_flu_n, torque_flu_nm)
             raise AllocationError(f"wrench {force_flu_n}, {torque_flu_nm} overflows allocation")
-        omega = [0.0] * 12
+        # Eq. (33): a positive difference spins rotor j, a negative one rotor j+2. Unrolled in
+        # the pair order of ROTOR_PAIRS, (1,3), (5,7), (2,4), (6,8), (9,11), (10,12).
+        c1, c2, c3, c4, c5, c6 = c
         sqrt = math.sqrt
-        for ck, (j, k) in zip(c, self._pairs):
-            # Eq. (33): the positive difference goes to rotor j, the negative to rotor j+2.
-            if ck > 0.0:
-                omega[j] = sqrt(ck)
-            elif ck < 0.0:
-                omega[k] = sqrt(-ck)
-        return tuple(omega)
+        return (
+            sqrt(c1) if c1 > 0.0 else 0.0,  # Ω1
+            sqrt(c3) if c3 > 0.0 else 0.0,  # Ω2
+            sqrt(-c1) if c1 < 0.0 else 0.0,  # Ω3
+            sqrt(-c3) if c3 < 0.0 else 0.0,  # Ω4
+            sqrt(c2) if c2 > 0.0 else 0.0,  # Ω5
+            sqrt(c4) if c4 > 0.0 else 0.0,  # Ω6
+            sqrt(-c2) if c2 < 0.0 else 0.0,  # Ω7
+            sqrt(-c4) if c4 < 0.0 else 0.0,  # Ω8
+            sqrt(c5) if c5 > 0.0 else 0.0,  # Ω9
+            sqrt(c6) if c6 > 0.0 else 0.0,  # Ω10
+            sqrt(-c5) if c5 < 0.0 else 0.0,  # Ω11
+            sqrt(-c6) if c6 < 0.0 else 0.0,  # Ω12
+        )

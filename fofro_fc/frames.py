@@ -10,8 +10,9 @@ z_frd = -z``. Quaternions are scalar first; Foxglove and scipy want scalar last,
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
-from fofro_fc.quaternion import Quat, Vec3
+from fofro_fc.quaternion import Quat, Vec3, rotate, rotate_inverse
 
 _S = math.sqrt(0.5)
 
@@ -60,3 +61,30 @@ def scalar_last(q: Quat) -> tuple[float, float, float, float]:
 def scalar_first(q_xyzw: tuple[float, float, float, float]) -> Quat:
     """``(x, y, z, w)`` → ``(q0, q1, q2, q3)``."""
     return (q_xyzw[3], q_xyzw[0], q_xyzw[1], q_xyzw[2])
+
+
+def state_to_odometry(state: Sequence[float]) -> dict[str, object]:
+    """A 13-element plant state (ENU/FLU, see ``sim_bridge.plant``) → ODOMETRY fields.
+
+    Per DESIGN.md: position NED, quaternion body FRD → NED, velocity and body rates in FRD
+    (the child frame). ``time_usec`` and the covariances are the caller's.
+    """
+    pos_ned = enu_to_ned((state[0], state[1], state[2]))
+    q_enu_flu = (state[6], state[7], state[8], state[9])
+    vel_frd = flu_to_frd(rotate_inverse(q_enu_flu, (state[3], state[4], state[5])))
+    rates_frd = flu_to_frd((state[10], state[11], state[12]))
+    return {
+        "x": pos_ned[0], "y": pos_ned[1], "z": pos_ned[2],
+        "q": quat_enu_flu_to_ned_frd(q_enu_flu),
+        "vx": vel_frd[0], "vy": vel_frd[1], "vz": vel_frd[2],
+        "rollspeed": rates_frd[0], "pitchspeed": rates_frd[1], "yawspeed": rates_frd[2],
+    }  # fmt: skip
+
+
+def odometry_to_state(
+    pos_ned_m: Vec3, q_ned_frd: Quat, vel_frd_mps: Vec3, rates_frd_radps: Vec3
+) -> list[float]:
+    """ODOMETRY fields (NED / FRD, as in :func:`state_to_odometry`) → 13-element ENU/FLU state."""
+    q = quat_ned_frd_to_enu_flu(q_ned_frd)
+    vel_enu = rotate(q, frd_to_flu(vel_frd_mps))
+    return [*ned_to_enu(pos_ned_m), *vel_enu, *q, *frd_to_flu(rates_frd_radps)]

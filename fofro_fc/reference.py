@@ -98,18 +98,19 @@ class Prefilter:
     def step(self, command: Sequence[float]) -> list[list[float]]:
         """Sample the outputs at the current time, then advance one step holding ``command``.
 
-        Returns ``[x_f, v_f, a_f]`` per channel at the current time, so the output is causal:
-        it depends on commands of earlier steps only, as a continuous filter sampled at t_k.
+        Returns three lists over the channels, ``[x_f, v_f, a_f]``, at the current time, so
+        the output is causal: it depends on earlier steps' commands only, as a continuous
+        filter sampled at t_k.
         """
         z = self._z
-        out = z[:3].T.tolist()
+        out = z[:3].tolist()
         z[-1] = command
         z[:-1] = self._step_matrix @ z
         return out
 
     def outputs(self) -> list[list[float]]:
-        """Current ``[x_f, v_f, a_f]`` of every channel."""
-        return self._z[:3].T.tolist()
+        """Current ``[x_f, v_f, a_f]``, each a list over the channels."""
+        return self._z[:3].tolist()
 
 
 def attitude_from_euler123(
@@ -120,10 +121,10 @@ def attitude_from_euler123(
     ω_d and ω̇_d are in the desired frame. Uses the corrected (68) (ERRATA 8) and
     ``T(θ_d, ψ_d)`` in (70) (ERRATA 9).
     """
-    _, theta, psi = euler_rad
+    phi, theta, psi = euler_rad
     dphi, dtheta, dpsi = euler_rate_radps
     ddphi, ddtheta, ddpsi = euler_acc_radps2
-    q_d = euler123_to_quat(*euler_rad)  # (68) == (63), expanded form (ERRATA 7, 8)
+    q_d = euler123_to_quat(phi, theta, psi)  # (68) == (63), expanded form (ERRATA 7, 8)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
     # (65): T(θ, ψ) = [[cψcθ, sψ, 0], [-cθsψ, cψ, 0], [sθ, 0, 1]]
@@ -157,10 +158,10 @@ class EulerReferenceGenerator:
 
     def step(self, pos_cmd_enu_m: Vec3, euler_cmd_rad: Vec3) -> Reference:
         """The reference at the current step; the raw commands are then held over the step."""
-        (x, y, z, phi, theta, psi) = self.prefilter.step((*pos_cmd_enu_m, *euler_cmd_rad))
+        p, v, a = self.prefilter.step((*pos_cmd_enu_m, *euler_cmd_rad))
         q_d, omega_d, omega_dot_d = attitude_from_euler123(
-            (phi[0], theta[0], psi[0]), (phi[1], theta[1], psi[1]), (phi[2], theta[2], psi[2])
+            (p[3], p[4], p[5]), (v[3], v[4], v[5]), (a[3], a[4], a[5])
         )
         return Reference(
-            (x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]), q_d, omega_d, omega_dot_d
+            (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2]), q_d, omega_d, omega_dot_d
         )

@@ -15,7 +15,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from fofro_fc.airframe import ROTOR_PAIRS, Airframe, float_rows, matvec6
+from fofro_fc.airframe import Airframe, float_rows, matvec6
 from fofro_fc.quaternion import Quat, Vec3
 
 STATE_SIZE = 13
@@ -73,105 +73,145 @@ class RigidBodyPlant:
         self.disturbances = disturbances or Disturbances()
         self.dt_s = dt_s
         self.t_s = t0_s
-        self.state: list[float] = list(state) if state is not None else initial_state()
-        if len(self.state) != STATE_SIZE:
-            raise ValueError(f"plant state must have {STATE_SIZE} elements, got {len(self.state)}")
         self._gamma = float_rows(airframe.gamma())
-        self._pairs = tuple((j - 1, k - 1) for j, k in ROTOR_PAIRS)
         self.force_flu_n: Vec3 = (0.0, 0.0, 0.0)
         self.torque_flu_nm: Vec3 = (0.0, 0.0, 0.0)
         dist = self.disturbances
-        # Unpacked once: attribute look-ups in the RK4 stages cost more than the arithmetic.
+        # Gathered once: attribute look-ups in the RK4 stages cost more than the arithmetic.
         self._constants = (
-            airframe.mass_kg,
-            airframe.mass_kg * airframe.gravity_mps2,
+            1.0 / airframe.mass_kg,
+            airframe.gravity_mps2,
             dist.sinusoids,
             dist.drag,
             dist.drag_coefficients,
             airframe.inertia_kgm2,
             airframe.inertia_inverse,
         )
+        self.state = list(state) if state is not None else initial_state()
+
+    @property
+    def state(self) -> list[float]:
+        """The 13-element state (see module docstring); a copy."""
+        return list(self._state)
+
+    @state.setter
+    def state(self, state: Sequence[float]) -> None:
+        if len(state) != STATE_SIZE:
+            raise ValueError(f"plant state must have {STATE_SIZE} elements, got {len(state)}")
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.airframe.inertia_kgm2
+        wx, wy, wz = state[10], state[11], state[12]
+        self._state = [float(v) for v in state]
+        # RK4 runs on the body angular momentum H = Jω rather than on ω: the map is linear
+        # and constant, so the iterates are the same, and each stage saves a 3×3 product.
+        self._momentum = (
+            j00 * wx + j01 * wy + j02 * wz,
+            j10 * wx + j11 * wy + j12 * wz,
+            j20 * wx + j21 * wy + j22 * wz,
+        )
 
     def wrench(self, rotor_speeds: Sequence[float]) -> tuple[Vec3, Vec3]:
         """Body wrench ``Γ₀ Ω²`` of (18): F_a (N) and M_a (N·m), FLU.
 
-        Uses the pair structure of Γ₀ (ERRATA 4): Γ₀ Ω² = Γ (Ω_j² - Ω_{j+2}²).
+        Uses the pair structure of Γ₀ (ERRATA 4): Γ₀ Ω² = Γ (Ω_j² - Ω_{j+2}²), with the pairs
+        in the column order of Γ (22): (1,3), (5,7), (2,4), (6,8), (9,11), (10,12).
         """
         if len(rotor_speeds) != 12:
             raise ValueError(f"expected 12 rotor speeds, got {len(rotor_speeds)}")
-        w = rotor_speeds
-        d = [w[j] * w[j] - w[k] * w[k] for j, k in self._pairs]
-        fx, fy, fz, mx, my, mz = matvec6(self._gamma, d)
+        w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12 = rotor_speeds
+        fx, fy, fz, mx, my, mz = matvec6(
+            self._gamma,
+            (
+                w1 * w1 - w3 * w3, w5 * w5 - w7 * w7, w2 * w2 - w4 * w4,
+                w6 * w6 - w8 * w8, w9 * w9 - w11 * w11, w10 * w10 - w12 * w12,
+            ),
+        )  # fmt: skip
         return (fx, fy, fz), (mx, my, mz)
 
     def step(self, rotor_speeds: Sequence[float]) -> list[float]:
-        """Hold ``rotor_speeds`` (airframe units, ≥ 0) for one step and integrate with RK4."""
+        """Hold ``rotor_speeds`` (airframe units, ≥ 0) for one step and integrate with RK4.
+
+        Returns the new state (a list the caller may keep).
+        """
         force, torque = self.wrench(rotor_speeds)
         self.force_flu_n, self.torque_flu_nm = force, torque
+        inv_m = self._constants[0]
+        specific_force = (force[0] * inv_m, force[1] * inv_m, force[2] * inv_m)
         h = self.dt_s
+        hh = 0.5 * h
         t = self.t_s
-        x = self.state
+        x = self._state
+        # Ṗ = V needs no evaluation: RK4 runs on y = (V, Q, H), and with the stage velocities
+        # V + c·k_V the position update reduces to P + h V + h²/6 (k1_V + k2_V + k3_V).
+        y = (*x[3:10], *self._momentum)
         f = self._derivative
-        k1 = f(t, x, force, torque)
-        k2 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k1)], force, torque)
-        k3 = f(t + 0.5 * h, [xi + 0.5 * h * ki for xi, ki in zip(x, k2)], force, torque)
-        k4 = f(t + h, [xi + h * ki for xi, ki in zip(x, k3)], force, torque)
+        k1 = f(t, y, y, 0.0, specific_force, torque)
+        k2 = f(t + hh, y, k1, hh, specific_force, torque)
+        k3 = f(t + hh, y, k2, hh, specific_force, torque)
+        k4 = f(t + h, y, k3, h, specific_force, torque)
         h6 = h / 6.0
-        new = [
-            xi + h6 * (a + 2.0 * b + 2.0 * c + d)
-            for xi, a, b, c, d in zip(x, k1, k2, k3, k4)
+        vx, vy, vz, q0, q1, q2, q3, hx, hy, hz = [
+            a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4)
         ]
         # Keep Q on the unit sphere; RK4 drifts its norm by O(h⁵) per step.
-        n = math.sqrt(new[6] ** 2 + new[7] ** 2 + new[8] ** 2 + new[9] ** 2)
-        new[6] /= n
-        new[7] /= n
-        new[8] /= n
-        new[9] /= n
-        self.state = new
+        n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self._constants[6]
+        hh6 = h * h6
+        new = [
+            x[0] + h * y[0] + hh6 * (k1[0] + k2[0] + k3[0]),
+            x[1] + h * y[1] + hh6 * (k1[1] + k2[1] + k3[1]),
+            x[2] + h * y[2] + hh6 * (k1[2] + k2[2] + k3[2]),
+            vx, vy, vz, q0 / n, q1 / n, q2 / n, q3 / n,
+            i00 * hx + i01 * hy + i02 * hz,
+            i10 * hx + i11 * hy + i12 * hz,
+            i20 * hx + i21 * hy + i22 * hz,
+        ]  # fmt: skip
+        self._state = new
+        self._momentum = (hx, hy, hz)
         self.t_s = t + h
         return new
 
-    def _derivative(self, t: float, x: Sequence[float], force: Vec3, torque: Vec3) -> list[float]:
-        m, weight, sinusoids, drag, (cx, cy, cz), j, jinv = self._constants
-        _, _, _, vx, vy, vz, q0, q1, q2, q3, wx, wy, wz = x
-        fx, fy, fz = force
-        # ᴳCᴮ F_a, eq. (1), as v + 2 q0 (q×v) + 2 q×(q×v)
+    def _derivative(
+        self, t: float, y: Sequence[float], k: Sequence[float], c: float,
+        specific_force: Vec3, torque: Vec3,
+    ) -> tuple[float, ...]:
+        """d/dt of the RK4 stage state ``y + c·k``, with ``y = (V, Q, H)`` and H = Jω,
+        for a body force per unit mass and a body torque held over the step."""
+        inv_m, gravity, sinusoids, drag, (cx, cy, cz), _, jinv = self._constants
+        vx, vy, vz = y[0] + c * k[0], y[1] + c * k[1], y[2] + c * k[2]
+        q0, q1, q2, q3 = y[3] + c * k[3], y[4] + c * k[4], y[5] + c * k[5], y[6] + c * k[6]
+        hx, hy, hz = y[7] + c * k[7], y[8] + c * k[8], y[9] + c * k[9]
+        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = jinv
+        wx = i00 * hx + i01 * hy + i02 * hz
+        wy = i10 * hx + i11 * hy + i12 * hz
+        wz = i20 * hx + i21 * hy + i22 * hz
+        fx, fy, fz = specific_force
+        # ᴳCᴮ F_a / m, eq. (1), as v + 2 q0 (q×v) + 2 q×(q×v)
         tx = 2.0 * (q2 * fz - q3 * fy)
         ty = 2.0 * (q3 * fx - q1 * fz)
         tz = 2.0 * (q1 * fy - q2 * fx)
-        gx = fx + q0 * tx + q2 * tz - q3 * ty
-        gy = fy + q0 * ty + q3 * tx - q1 * tz
-        gz = fz + q0 * tz + q1 * ty - q2 * tx - weight  # + W, eq. (5)
+        ax = fx + q0 * tx + q2 * tz - q3 * ty
+        ay = fy + q0 * ty + q3 * tx - q1 * tz
+        az = fz + q0 * tz + q1 * ty - q2 * tx - gravity  # + W/m, eq. (5)
         mx, my, mz = torque
         if sinusoids:  # (76), ERRATA 11
             st, ct = math.sin(t), math.cos(t)
-            gx += st
-            gy += ct
-            gz -= st
+            ax += st * inv_m
+            ay += ct * inv_m
+            az -= st * inv_m
             mx += st
             my += ct
             mz -= st
         if drag:
-            gx -= cx * vx
-            gy -= cy * vy
-            gz -= cz * vz
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = j
-        hx = j00 * wx + j01 * wy + j02 * wz
-        hy = j10 * wx + j11 * wy + j12 * wz
-        hz = j20 * wx + j21 * wy + j22 * wz
-        # (16) J ω̇ = M_a + D_M - ω×Jω
-        rx = mx - (wy * hz - wz * hy)
-        ry = my - (wz * hx - wx * hz)
-        rz = mz - (wx * hy - wy * hx)
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = jinv
-        return [
-            vx, vy, vz,  # Ṗ
-            gx / m, gy / m, gz / m,  # (13) m P̈ = ᴳCᴮ F_a + W + D_F (ERRATA 1)
+            ax -= cx * vx * inv_m
+            ay -= cy * vy * inv_m
+            az -= cz * vz * inv_m
+        return (
+            ax, ay, az,  # (13) m P̈ = ᴳCᴮ F_a + W + D_F (ERRATA 1)
             -0.5 * (q1 * wx + q2 * wy + q3 * wz),  # (14)
             0.5 * (q0 * wx + q2 * wz - q3 * wy),  # (15) ½ (q0 I + q×) ω
             0.5 * (q0 * wy + q3 * wx - q1 * wz),
             0.5 * (q0 * wz + q1 * wy - q2 * wx),
-            i00 * rx + i01 * ry + i02 * rz,
-            i10 * rx + i11 * ry + i12 * rz,
-            i20 * rx + i21 * ry + i22 * rz,
-        ]
+            mx - (wy * hz - wz * hy),  # (16) Ḣ = J ω̇ = M_a + D_M - ω×Jω
+            my - (wz * hx - wx * hz),
+            mz - (wx * hy - wy * hx),
+        )  # fmt: skip

@@ -1,0 +1,45 @@
+"""``fofro``: the one command-line entry point.
+
+Each package contributes its subcommands through ``register(subparsers)`` in the modules of
+:data:`COMMAND_MODULES`. Exit codes are those of :mod:`fofro_fc.cliutil`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from fofro_fc import __version__
+from fofro_fc.cliutil import EXIT_INTERRUPTED, EXIT_USAGE, CliError
+
+COMMAND_MODULES = ("fofro_fc.commands",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fofro",
+        description="FOFRO flight-stack emulator: paper reproduction, simulator, flight "
+        "controller, ground station and log tools.",
+    )
+    parser.add_argument("--version", action="version", version=f"fofro {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="<subcommand>", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CliError as exc:
+        print(f"fofro {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Flight logs and reports: MCAP recording, reading, replay, and figures."""

@@ -1,0 +1,162 @@
+"""Outputs of ``fofro paper``: timeseries.csv, the paper's Figs. 5-8 as PNGs, summary.json."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from fofro_fc.quaternion import Quat, conjugate, multiply, to_dcm
+from sim_bridge.inprocess import COLUMNS, PaperRun
+
+SUMMARY_AFTER_S = 10.0
+
+
+def quaternion_errors(run: PaperRun) -> np.ndarray:
+    """Q_e = Q_d⁻¹ ⊗ Q (36) per row, hemisphere q0e ≥ 0, shape (rows, 4)."""
+    q = run.table[:, 7:11]
+    qd = run.table[:, 11:15]
+    out = np.array([multiply(conjugate(tuple(d)), tuple(a)) for a, d in zip(q, qd)])
+    out[out[:, 0] < 0.0] *= -1.0
+    return out
+
+
+def _stats(t: np.ndarray, err: np.ndarray, after_s: float) -> dict[str, float]:
+    late = err[t >= after_s]
+    return {
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "max": float(np.max(err)),
+        f"rms_after_{after_s:g}s": float(np.sqrt(np.mean(late**2))),
+        f"max_after_{after_s:g}s": float(np.max(late)),
+    }
+
+
+def summary(run: PaperRun) -> dict[str, object]:
+    """Tracking and effort figures of a run (errors against the smoothed references)."""
+    t = run.column("t")
+    pos_err = np.linalg.norm(run.table[:, 1:4] - run.table[:, 4:7], axis=1)
+    qe = quaternion_errors(run)
+    att_err = 2.0 * np.arccos(np.clip(qe[:, 0], -1.0, 1.0))
+    omega = run.table[:, COLUMNS.index("Omega1") :]
+    force = run.table[:, COLUMNS.index("Fx") : COLUMNS.index("Fx") + 3]
+    torque = run.table[:, COLUMNS.index("Mx") : COLUMNS.index("Mx") + 3]
+    # Body x axis in ENU: its elevation is the pitch the vehicle actually reached.
+    body_x_up = np.array([to_dcm(tuple(q))[2][0] for q in run.table[:, 7:11]])
+    return {
+        "duration_s": float(t[-1]),
+        "control_steps": run.steps,
+        "dt_s": run.dt_s,
+        "position_error_m": _stats(t, pos_err, SUMMARY_AFTER_S),
+        "attitude_error_rad": _stats(t, att_err, SUMMARY_AFTER_S),
+        "rotor_speed_peak": {f"Omega{i + 1}": float(v) for i, v in enumerate(omega.max(axis=0))},
+        "rotor_speed_min": float(omega.min()),
+        "force_peak_n": {n: float(v) for n, v in zip(("Fx", "Fy", "Fz"), np.abs(force).max(0))},
+        "torque_peak_nm": {n: float(v) for n, v in zip(("Mx", "My", "Mz"), np.abs(torque).max(0))},
+        "max_nose_elevation_deg": float(np.degrees(np.arcsin(np.clip(body_x_up.max(), -1, 1)))),
+    }
+
+
+def write_csv(run: PaperRun, path: Path) -> None:
+    np.savetxt(path, run.table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+
+
+def _finish(fig: plt.Figure, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_tracking_errors(run: PaperRun, path: Path) -> None:
+    """Fig. 5: position error P - P_d (m) and quaternion error Q_e (36)."""
+    t = run.column("t")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    for i, name in enumerate("XYZ"):
+        ax1.plot(t, run.table[:, 1 + i] - run.table[:, 4 + i], label=f"{name} - {name}d")
+    ax1.set_ylabel("position error [m]")
+    ax1.set_title("Fig. 5: position and quaternion tracking errors")
+    ax1.legend(loc="upper right")
+    qe = quaternion_errors(run)
+    ax2.plot(t, qe[:, 0] - 1.0, label="q0e - 1")
+    for i in range(1, 4):
+        ax2.plot(t, qe[:, i], label=f"q{i}e")
+    ax2.set_ylabel("quaternion error [-]")
+    ax2.set_xlabel("time [s]")
+    ax2.legend(loc="upper right")
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    _finish(fig, path)
+
+
+def plot_control(run: PaperRun, path: Path) -> None:
+    """Fig. 6: commanded body force F_a (N) and torque M_a (N·m)."""
+    t = run.column("t")
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    for name in ("Fx", "Fy", "Fz"):
+        ax1.plot(t, run.column(name), label=name)
+    ax1.set_ylabel("force F_a (body FLU) [N]")
+    ax1.set_title("Fig. 6: control force and torque")
+    for name in ("Mx", "My", "Mz"):
+        ax2.plot(t, run.column(name), label=name)
+    ax2.set_ylabel("torque M_a (body FLU) [N·m]")
+    ax2.set_xlabel("time [s]")
+    for ax in (ax1, ax2):
+        ax.legend(loc="upper right")
+        ax.grid(True, alpha=0.3)
+    _finish(fig, path)
+
+
+def plot_rotor_speeds(run: PaperRun, path: Path) -> None:
+    """Fig. 7: the 12 rotor speeds, one opposed pair (j, j+2) per panel."""
+    t = run.column("t")
+    fig, axes = plt.subplots(3, 2, figsize=(10, 7.5), sharex=True)
+    for ax, (j, k) in zip(axes.flat, ((1, 3), (2, 4), (5, 7), (6, 8), (9, 11), (10, 12))):
+        ax.plot(t, run.column(f"Omega{j}"), label=f"Ω{j}")
+        ax.plot(t, run.column(f"Omega{k}"), label=f"Ω{k}")
+        ax.set_ylabel("rotor speed [paper unit]")
+        ax.legend(loc="upper right")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]")
+    fig.suptitle("Fig. 7: rotor speeds (one rotor of each pair spins)")
+    _finish(fig, path)
+
+
+def plot_flight_pose(run: PaperRun, path: Path, every_s: float = 1.0, axis_len_m: float = 4.0) -> None:
+    """Fig. 8: 3D path (ENU) with the body axes x (red), y (green), z (blue) at intervals."""
+    t = run.column("t")
+    pos = run.table[:, 1:4]
+    fig = plt.figure(figsize=(9, 7.5))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(pos[:, 0], pos[:, 1], pos[:, 2], color="0.3", lw=1, label="path")
+    ax.plot(run.column("Xd"), run.column("Yd"), run.column("Zd"), "k--", lw=0.8, label="reference")
+    step = max(1, round(every_s / (t[1] - t[0])))
+    for row in range(0, len(t), step):
+        q: Quat = tuple(run.table[row, 7:11])  # type: ignore[assignment]
+        dcm = np.array(to_dcm(q))
+        for col, color in enumerate(("r", "g", "b")):
+            d = dcm[:, col] * axis_len_m
+            ax.quiver(*pos[row], *d, color=color, lw=1.2, arrow_length_ratio=0.15)
+    ax.set_xlabel("X east [m]")
+    ax.set_ylabel("Y north [m]")
+    ax.set_zlabel("Z up [m]")
+    ax.set_title("Fig. 8: flight pose (body x red, y green, z blue, every 1 s)")
+    ax.legend(loc="upper left")
+    _finish(fig, path)
+
+
+def write_outputs(run: PaperRun, out_dir: Path) -> dict[str, object]:
+    """Write everything ``fofro paper`` promises into ``out_dir``; returns the summary."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_csv(run, out_dir / "timeseries.csv")
+    plot_tracking_errors(run, out_dir / "fig5_tracking_errors.png")
+    plot_control(run, out_dir / "fig6_control.png")
+    plot_rotor_speeds(run, out_dir / "fig7_rotor_speeds.png")
+    plot_flight_pose(run, out_dir / "fig8_flight_pose.png")
+    result = summary(run)
+    (out_dir / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
