@@ -111,6 +111,18 @@ def position_disturbance_bound(airframe: Airframe, force_bound_n: Vec3) -> Vec3:
     return tuple(f / airframe.mass_kg for f in force_bound_n)  # type: ignore[return-value]
 
 
+def disturbance_bounds(airframe: Airframe, max_speed_mps: float) -> tuple[Vec3, Vec3]:
+    """ρ of (51) and ρ' of (61) for the disturbance model (76) at speeds up to ``max_speed_mps``.
+
+    The sinusoids are bounded by 1 N·m and 1 N per axis and the drag by C_D·v (ERRATA 11).
+    As ERRATA 12 warns, super-twisting theory bounds the disturbance's derivative, so this
+    is a sanity check, not a guarantee.
+    """
+    drag = (0.25, 0.25, 0.75)
+    force = tuple(1.0 + c * max_speed_mps for c in drag)
+    return attitude_disturbance_bound(airframe, (1.0, 1.0, 1.0)), position_disturbance_bound(airframe, force)  # type: ignore[arg-type]
+
+
 class AttitudeController:
     """STSMC attitude law (45), (47): returns the body torque M_a (N·m, FLU).
 

@@ -88,3 +88,21 @@ def odometry_to_state(
     q = quat_ned_frd_to_enu_flu(q_ned_frd)
     vel_enu = rotate(q, frd_to_flu(vel_frd_mps))
     return [*ned_to_enu(pos_ned_m), *vel_enu, *q, *frd_to_flu(rates_frd_radps)]
+
+
+EARTH_RADIUS_M = 6371000.0  # mean radius, as PX4's map projection uses
+
+
+def ned_to_geodetic(pos_ned_m: Vec3, origin: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Local NED (m) → (lat deg, lon deg, alt m AMSL) about ``origin`` = (lat deg, lon deg,
+    alt m), by the azimuthal equidistant projection PX4 uses for its local frame."""
+    lat0, lon0 = math.radians(origin[0]), math.radians(origin[1])
+    x, y = pos_ned_m[0] / EARTH_RADIUS_M, pos_ned_m[1] / EARTH_RADIUS_M
+    c = math.sqrt(x * x + y * y)
+    if c < 1e-15:
+        return (origin[0], origin[1], origin[2] - pos_ned_m[2])
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    sin_lat0, cos_lat0 = math.sin(lat0), math.cos(lat0)
+    lat = math.asin(cos_c * sin_lat0 + x * sin_c * cos_lat0 / c)
+    lon = lon0 + math.atan2(y * sin_c, c * cos_lat0 * cos_c - x * sin_lat0 * sin_c)
+    return (math.degrees(lat), math.degrees(lon), origin[2] - pos_ned_m[2])

@@ -114,3 +114,35 @@ def angle_between(a: Quat, b: Quat) -> float:
     """Rotation angle (rad, in [0, π]) of ``a⁻¹ ⊗ b``; sign-insensitive (Q ≡ -Q)."""
     dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
     return 2.0 * math.acos(min(1.0, dot))
+
+
+def exp_map(rotvec: Vec3) -> Quat:
+    """Unit quaternion of the rotation vector ``rotvec`` (axis × angle, rad)."""
+    x, y, z = rotvec
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-12:
+        # Second-order series keeps the result unit-norm to round-off for tiny steps.
+        return normalized((1.0, 0.5 * x, 0.5 * y, 0.5 * z))
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), x * s, y * s, z * s)
+
+
+def log_map(q: Quat) -> Vec3:
+    """Rotation vector (rad) of ``q`` on the short way round: the angle is in [0, π]."""
+    w, x, y, z = q
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(s, w) / s
+    return (x * k, y * k, z * k)
+
+
+def to_euler321(q: Quat) -> Vec3:
+    """Roll, pitch, yaw (rad) of the z-y-x (3-2-1) sequence: what MAVLink's ATTITUDE reports."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (roll, pitch, yaw)

@@ -87,13 +87,26 @@ class Prefilter:
         self._step_matrix = np.hstack([a, b[:, None]])
         self.reset(initial)
 
-    def reset(self, initial: Sequence[float]) -> None:
-        """Start every channel at rest at ``initial``."""
+    def reset(
+        self, initial: Sequence[float], rate: Sequence[float] | None = None,
+        acceleration: Sequence[float] | None = None,
+    ) -> None:
+        """Restart every channel at ``initial`` with the given first and second derivatives
+        (at rest by default) and higher derivatives zero."""
         for i, v in enumerate(initial):
             if not math.isfinite(v):
                 raise ReferenceError(f"prefilter initial value of channel {i} is {v}")
         self._z = np.zeros((self.order + 1, len(initial)))
         self._z[0] = initial
+        if rate is not None:
+            self._z[1] = rate
+        if acceleration is not None:
+            self._z[2] = acceleration
+
+    def shift(self, offset: Sequence[float]) -> None:
+        """Subtract ``offset`` from every channel's value, keeping its derivatives: a change
+        of origin, used to run the filter in coordinates local to a moving reference."""
+        self._z[0] -= offset
 
     def step(self, command: Sequence[float]) -> list[list[float]]:
         """Sample the outputs at the current time, then advance one step holding ``command``.

@@ -3,7 +3,9 @@
 The plant takes 12 rotor speeds and forms the body wrench itself from (3), (4) and (17)
 through Γ₀ of its *own* airframe copy, so allocation is always in the loop and the plant can
 be mismatched from the controller's model. The wrench is held over the step (ZOH, ERRATA 16)
-and the state is integrated with classic RK4 (Section VI).
+and the state is integrated with classic RK4 (Section VI). An optional ground contact
+(:mod:`sim_bridge.contact`, not part of the paper) adds a state-dependent wrench inside every
+RK4 stage; without it the plant is exactly the paper's.
 
 State, global frame ENU (m, m/s), body frame FLU (rad/s):
 ``[X, Y, Z, Ẋ, Ẏ, Ż, q0, q1, q2, q3, ωx, ωy, ωz]`` with ``Q`` body → ENU.
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 
 from fofro_fc.airframe import Airframe, float_rows, matvec6
 from fofro_fc.quaternion import Quat, Vec3
+from sim_bridge.contact import ContactModel
 
 STATE_SIZE = 13
 
@@ -59,6 +62,7 @@ class RigidBodyPlant:
         disturbances: the (76) switches.
         dt_s: integration step, 1 ms in the paper.
         t0_s: initial simulation time; the sinusoids of (76) are functions of it.
+        contact: the ground plane ENU Z = 0, or None for free flight (the paper scenario).
     """
 
     def __init__(
@@ -68,11 +72,13 @@ class RigidBodyPlant:
         disturbances: Disturbances | None = None,
         dt_s: float = 0.001,
         t0_s: float = 0.0,
+        contact: ContactModel | None = None,
     ) -> None:
         self.airframe = airframe
         self.disturbances = disturbances or Disturbances()
         self.dt_s = dt_s
         self.t_s = t0_s
+        self.contact = contact
         self._gamma = float_rows(airframe.gamma())
         self.force_flu_n: Vec3 = (0.0, 0.0, 0.0)
         self.torque_flu_nm: Vec3 = (0.0, 0.0, 0.0)
@@ -86,6 +92,8 @@ class RigidBodyPlant:
             dist.drag_coefficients,
             airframe.inertia_kgm2,
             airframe.inertia_inverse,
+            contact,
+            contact.reach_m if contact is not None else 0.0,
         )
         self.state = list(state) if state is not None else initial_state()
 
@@ -144,10 +152,15 @@ class RigidBodyPlant:
         # V + c·k_V the position update reduces to P + h V + h²/6 (k1_V + k2_V + k3_V).
         y = (*x[3:10], *self._momentum)
         f = self._derivative
-        k1 = f(t, y, y, 0.0, specific_force, torque)
-        k2 = f(t + hh, y, k1, hh, specific_force, torque)
-        k3 = f(t + hh, y, k2, hh, specific_force, torque)
-        k4 = f(t + h, y, k3, h, specific_force, torque)
+        # The contact needs the stage heights Z + c·k_Z, and k_Z of a stage is the previous
+        # stage's velocity, Ż + c'·k'_Ż: these are RK4's own stage positions. Without contact
+        # None is passed and nothing is computed.
+        on = self.contact is not None
+        z, vz = x[2], y[2]
+        k1 = f(t, y, y, 0.0, specific_force, torque, z if on else None)
+        k2 = f(t + hh, y, k1, hh, specific_force, torque, z + hh * vz if on else None)
+        k3 = f(t + hh, y, k2, hh, specific_force, torque, z + hh * (vz + hh * k1[2]) if on else None)
+        k4 = f(t + h, y, k3, h, specific_force, torque, z + h * (vz + hh * k2[2]) if on else None)
         h6 = h / 6.0
         vx, vy, vz, q0, q1, q2, q3, hx, hy, hz = [
             a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4)
@@ -172,11 +185,12 @@ class RigidBodyPlant:
 
     def _derivative(
         self, t: float, y: Sequence[float], k: Sequence[float], c: float,
-        specific_force: Vec3, torque: Vec3,
+        specific_force: Vec3, torque: Vec3, z: float | None,
     ) -> tuple[float, ...]:
         """d/dt of the RK4 stage state ``y + c·k``, with ``y = (V, Q, H)`` and H = Jω,
-        for a body force per unit mass and a body torque held over the step."""
-        inv_m, gravity, sinusoids, drag, (cx, cy, cz), _, jinv = self._constants
+        for a body force per unit mass and a body torque held over the step; ``z`` is the
+        stage's ENU height when the ground contact is on, else None."""
+        inv_m, gravity, sinusoids, drag, (cx, cy, cz), _, jinv, contact, reach = self._constants
         vx, vy, vz = y[0] + c * k[0], y[1] + c * k[1], y[2] + c * k[2]
         q0, q1, q2, q3 = y[3] + c * k[3], y[4] + c * k[4], y[5] + c * k[5], y[6] + c * k[6]
         hx, hy, hz = y[7] + c * k[7], y[8] + c * k[8], y[9] + c * k[9]
@@ -205,6 +219,16 @@ class RigidBodyPlant:
             ax -= cx * vx * inv_m
             ay -= cy * vy * inv_m
             az -= cz * vz * inv_m
+        if z is not None and z < reach:
+            hit = contact.wrench(z, (vx, vy, vz), (q0, q1, q2, q3), (wx, wy, wz))
+            if hit is not None:
+                (gx, gy, gz), (nx, ny, nz) = hit
+                ax += gx * inv_m
+                ay += gy * inv_m
+                az += gz * inv_m
+                mx += nx
+                my += ny
+                mz += nz
         return (
             ax, ay, az,  # (13) m P̈ = ᴳCᴮ F_a + W + D_F (ERRATA 1)
             -0.5 * (q1 * wx + q2 * wy + q3 * wz),  # (14)

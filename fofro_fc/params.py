@@ -1,0 +1,161 @@
+"""The vehicle's parameters: every gain, prefilter setting, timeout and limit.
+
+Each parameter has a type, a range, a unit and a description. All are sent as
+MAV_PARAM_TYPE_REAL32 (the only encoding whose meaning every ground station agrees on);
+integer-valued ones must be set to a whole number. Names are at most 16 characters, as
+PARAM_VALUE allows, and follow PX4's style (COM_*, MIS_*, MPC_*) where PX4 has the concept.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from fofro_fc.control import paper_attitude_gains, paper_position_gains
+
+
+class ParamError(ValueError):
+    """A parameter name or value that is refused; the message names both."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    minimum: float
+    maximum: float
+    unit: str
+    description: str
+    integer: bool = False
+
+    def check(self, value: float) -> float:
+        """The value as stored, or ParamError naming the parameter and the value."""
+        if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+            raise ParamError(f"{self.name}: value {value!r} is not a finite number")
+        if not self.minimum <= value <= self.maximum:
+            raise ParamError(
+                f"{self.name}: {value:g} is out of range [{self.minimum:g}, {self.maximum:g}] {self.unit}"
+            )
+        if self.integer and value != int(value):
+            raise ParamError(f"{self.name}: {value:g} must be a whole number")
+        return float(value)
+
+
+def _gain_specs() -> list[ParamSpec]:
+    att, pos = paper_attitude_gains(), paper_position_gains()
+    specs = [ParamSpec("ATT_C", att.sliding[0], 1e-3, 1e3, "1/s", "attitude sliding gain c of (45)")]
+    for prefix, gains, eq in (("ATT", att, "(48)"), ("POS", pos, "(59)")):
+        for i, axis in enumerate("XYZ"):
+            specs.append(ParamSpec(f"{prefix}_K1_{axis}", gains.k1[i], 0.0, 1e4, "-",
+                                   f"super-twisting gain k1 {eq}, {axis} axis"))
+            specs.append(ParamSpec(f"{prefix}_K2_{axis}", gains.k2[i], 0.0, 1e5, "-",
+                                   f"super-twisting gain k2 {eq}, {axis} axis"))
+    for i, axis in enumerate("XYZ"):
+        specs.append(ParamSpec(f"POS_C_{axis}", pos.sliding[i], 1e-3, 1e3, "1/s",
+                               f"position sliding gain diag(C) of (56), {axis} axis (ENU)"))
+    return specs
+
+
+SPECS: tuple[ParamSpec, ...] = (
+    *_gain_specs(),
+    ParamSpec("REF_ORDER", 3, 3, 8, "-", "prefilter order p of (71)", integer=True),
+    ParamSpec("REF_POS_FC_HZ", 1.0, 0.01, 50.0, "Hz", "position prefilter cut-off f_c of (71)"),
+    ParamSpec("REF_ATT_FC_HZ", 1.0, 0.01, 50.0, "Hz", "attitude prefilter cut-off (SO(3) form of (71))"),
+    ParamSpec("COM_OF_LOSS_T", 0.5, 0.05, 60.0, "s", "offboard stream loss → HOLD"),
+    ParamSpec("COM_DL_LOSS_T", 10.0, 0.0, 300.0, "s", "GCS heartbeat loss → HOLD; 0 disables"),
+    ParamSpec("COM_SIM_LOSS_T", 0.5, 0.05, 60.0, "s", "simulator link loss (wall time) → outputs zero"),
+    ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.2, 1000.0, "m", "TAKEOFF climbs this far above the start"),
+    ParamSpec("MPC_LAND_SPEED", 0.7, 0.05, 5.0, "m/s", "LAND descent speed"),
+    ParamSpec("TGT_MAX_DIST", 10000.0, 1.0, 1e6, "m", "targets farther than this from the origin are refused"),
+    ParamSpec("TGT_MAX_VEL", 50.0, 0.1, 500.0, "m/s", "velocity targets above this are refused"),
+    ParamSpec("TGT_MAX_ACC", 50.0, 0.1, 500.0, "m/s^2", "acceleration targets above this are refused"),
+    ParamSpec("TGT_MAX_RATE", 20.0, 0.1, 100.0, "rad/s", "body-rate targets above this are refused"),
+)
+
+_BY_NAME = {spec.name: spec for spec in SPECS}
+assert all(len(name) <= 16 for name in _BY_NAME), "PARAM_VALUE names are at most 16 characters"
+
+
+class Parameters:
+    """The live parameter table. Listeners hear every accepted change."""
+
+    def __init__(self) -> None:
+        self._values = {spec.name: float(spec.default) for spec in SPECS}
+        self._listeners: list[Callable[[str, float], None]] = []
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def index(self, name: str) -> int:
+        return list(self._values).index(name)
+
+    def name_at(self, index: int) -> str:
+        names = list(self._values)
+        if not 0 <= index < len(names):
+            raise ParamError(f"parameter index {index} out of range [0, {len(names) - 1}]")
+        return names[index]
+
+    def spec(self, name: str) -> ParamSpec:
+        try:
+            return _BY_NAME[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    def on_change(self, listener: Callable[[str, float], None]) -> None:
+        self._listeners.append(listener)
+
+    def set(self, name: str, value: float, validate: Callable[[str, float], None] | None = None) -> float:
+        """Set one parameter; refused values leave the table unchanged.
+
+        ``validate`` may veto a value that is in range but inconsistent with others
+        (for example a gain set the controller refuses) by raising ParamError.
+        """
+        stored = self.spec(name).check(value)
+        if validate is not None:
+            validate(name, stored)
+        self._values[name] = stored
+        for listener in self._listeners:
+            listener(name, stored)
+        return stored
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self._values)
+
+    def load_file(self, path: str | Path) -> list[str]:
+        """Load ``NAME VALUE`` lines (MAVProxy's format) or QGroundControl's tab-separated
+        ``sysid compid NAME VALUE type`` lines; ``#`` starts a comment. All or nothing:
+        any bad line raises ParamError naming the file, line and parameter."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ParamError(f"{path}: cannot read parameter file: {exc.strerror}") from None
+        updates: list[tuple[str, float]] = []
+        for number, raw in enumerate(text.splitlines(), start=1):
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            fields = line.split("\t") if line.count("\t") >= 4 else line.split()
+            if len(fields) >= 5:
+                name, value_text = fields[2].strip(), fields[3].strip()
+            elif len(fields) == 2:
+                name, value_text = fields
+            else:
+                raise ParamError(f"{path}:{number}: expected 'NAME VALUE', got {raw.strip()!r}")
+            try:
+                value = float(value_text)
+                self.spec(name).check(value)
+            except (ValueError, ParamError) as exc:
+                raise ParamError(f"{path}:{number}: {exc}") from None
+            updates.append((name, value))
+        for name, value in updates:
+            self.set(name, value)
+        return [name for name, _ in updates]

@@ -1,0 +1,145 @@
+"""The onboard reference generator for arbitrary 6-DoF targets from a ground station.
+
+Position: a bare position target goes through the prefilter (71)-(72), which makes V_d and
+A_d; a velocity-only target moves the filtered target at that velocity; a target with
+velocity (and acceleration) is a trajectory the GCS already smoothed, so it is tracked as
+given, extrapolated between messages.
+
+Attitude: the paper smooths Euler angles (63)-(70), which is singular at θ = ±90° in the
+kinematic inverse and wraps at ±π. Here the same filter 1/(τs+1)^p runs on SO(3) instead:
+in coordinates local to the current reference Q_r, the target is the rotation vector
+``log(Q_r⁻¹ ⊗ Q_t)`` (the short way round, so it never unwinds, ERRATA 15); the filter's
+value is re-centred on Q_r every step, and its derivatives are ω_d and ω̇_d in the desired
+frame. For rotations about a fixed axis this is exactly the paper's prefilter; it is defined
+for every target quaternion. A target with body rates is tracked as given, propagated
+between messages.
+
+Frames: ENU (m, m/s, m/s²) and body FLU (rad/s); quaternions body → ENU, scalar first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from fofro_fc.quaternion import Quat, Vec3, exp_map, log_map, multiply, normalized
+from fofro_fc.reference import Prefilter, Reference
+
+ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+class PoseReferenceGenerator:
+    """Turns held 6-DoF targets into the smooth :class:`Reference` the STSMC tracks.
+
+    Args:
+        order: prefilter order p ≥ 3.
+        pos_cutoff_hz, att_cutoff_hz: f_c of the position and attitude filters.
+        dt_s: the control period.
+        state: the vehicle's 13-element ENU/FLU state to start from, at rest.
+    """
+
+    def __init__(
+        self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float, dt_s: float, state: Sequence[float]
+    ) -> None:
+        self.dt_s = dt_s
+        self._pos_filter = Prefilter(state[0:3], order, pos_cutoff_hz, dt_s)
+        self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, dt_s)
+        self.hold(state)
+
+    def configure(self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float) -> None:
+        """New filter settings, continuing from the current reference without a jump."""
+        ref = self.current
+        self._pos_filter = Prefilter(ref.pos_enu_m, order, pos_cutoff_hz, self.dt_s)
+        self._pos_filter.reset(ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2)
+        self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, self.dt_s)
+        self._att_filter.reset(ZERO, ref.omega_d_radps, ref.omega_dot_d_radps2)
+
+    # -- targets -------------------------------------------------------------------------
+
+    def hold(self, state: Sequence[float]) -> None:
+        """Hold the pose of ``state``: the reference restarts there, at rest."""
+        pos = (state[0], state[1], state[2])
+        q = (state[6], state[7], state[8], state[9])
+        self._pos_filter.reset(pos)
+        self._att_filter.reset(ZERO)
+        self._q_ref = q
+        self.current = Reference(pos, ZERO, ZERO, q, ZERO, ZERO)
+        self.set_position(pos)
+        self.set_attitude(q)
+
+    def set_position(self, pos_enu_m: Vec3) -> None:
+        """A position target, smoothed by the prefilter."""
+        self._resume_filter_from_trajectory()
+        self._pos_target = pos_enu_m
+        self._vel_target: Vec3 | None = None
+
+    def set_velocity(self, vel_enu_mps: Vec3) -> None:
+        """A velocity target: the filtered position target moves at ``vel_enu_mps``."""
+        self._resume_filter_from_trajectory()
+        if self._vel_target is None:
+            self._pos_target = self.current.pos_enu_m
+        self._vel_target = vel_enu_mps
+
+    def set_trajectory(self, pos_enu_m: Vec3, vel_enu_mps: Vec3, acc_enu_mps2: Vec3 = ZERO) -> None:
+        """Position with velocity (and acceleration) feed-forward, tracked as given."""
+        self._trajectory = (pos_enu_m, vel_enu_mps, acc_enu_mps2, 0.0)
+
+    def set_attitude(self, q: Quat) -> None:
+        """An attitude target (body → ENU), smoothed on SO(3)."""
+        self._q_target = normalized(q)
+        self._rate_target: Vec3 | None = None
+
+    def set_attitude_with_rates(self, q: Quat, omega_flu_radps: Vec3) -> None:
+        """An attitude target moving at body rates ``omega_flu_radps``, tracked as given."""
+        self._q_target = normalized(q)
+        self._rate_target = omega_flu_radps
+
+    def _resume_filter_from_trajectory(self) -> None:
+        if getattr(self, "_trajectory", None) is not None:
+            ref = self.current
+            self._pos_filter.reset(ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2)
+        self._trajectory: tuple[Vec3, Vec3, Vec3, float] | None = None
+
+    # -- the step ------------------------------------------------------------------------
+
+    def step(self) -> Reference:
+        """The reference for the current control step; then advance the filters one step."""
+        dt = self.dt_s
+        pos, vel, acc = self._position_step(dt)
+        q_d, omega_d, omega_dot_d = self._attitude_step(dt)
+        self.current = Reference(pos, vel, acc, q_d, omega_d, omega_dot_d)
+        return self.current
+
+    def _position_step(self, dt: float) -> tuple[Vec3, Vec3, Vec3]:
+        if self._trajectory is not None:
+            p, v, a, age = self._trajectory
+            self._trajectory = (p, v, a, age + dt)
+            h = 0.5 * age * age
+            return (
+                (p[0] + v[0] * age + a[0] * h, p[1] + v[1] * age + a[1] * h, p[2] + v[2] * age + a[2] * h),
+                (v[0] + a[0] * age, v[1] + a[1] * age, v[2] + a[2] * age),
+                a,
+            )
+        if self._vel_target is not None:
+            t, v = self._pos_target, self._vel_target
+            self._pos_target = (t[0] + v[0] * dt, t[1] + v[1] * dt, t[2] + v[2] * dt)
+        x, v, a = self._pos_filter.step(self._pos_target)
+        return (x[0], x[1], x[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
+
+    def _attitude_step(self, dt: float) -> tuple[Quat, Vec3, Vec3]:
+        if self._rate_target is not None:
+            q, w = self._q_target, self._rate_target
+            self._q_target = multiply(q, exp_map((w[0] * dt, w[1] * dt, w[2] * dt)))
+            self._q_ref = q
+            self._att_filter.reset(ZERO, w)
+            return q, w, ZERO
+        q_ref = self._q_ref
+        r = q_ref
+        error = log_map(multiply((r[0], -r[1], -r[2], -r[3]), self._q_target))
+        _, omega, omega_dot = self._att_filter.step(error)
+        # The filter value after the step is the rotation increment of the reference; it is
+        # folded into Q_r and the filter re-centred. The derivatives stay in the desired
+        # frame, which turns by only ω·dt over the step.
+        (delta, _, _) = self._att_filter.outputs()
+        self._att_filter.shift(delta)
+        self._q_ref = normalized(multiply(q_ref, exp_map((delta[0], delta[1], delta[2]))))
+        return q_ref, (omega[0], omega[1], omega[2]), (omega_dot[0], omega_dot[1], omega_dot[2])

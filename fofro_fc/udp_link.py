@@ -1,0 +1,115 @@
+"""A non-blocking UDP MAVLink 2 endpoint: one socket, datagram-exact parsing, counters.
+
+Each datagram is parsed on its own: bytes left over from a truncated or corrupt datagram are
+dropped instead of being glued to the next one, so one bad datagram costs only itself.
+"""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+Address = tuple[str, int]
+
+
+@dataclass
+class LinkCounters:
+    datagrams: int = 0
+    messages: int = 0
+    malformed: int = 0
+    send_errors: int = 0
+
+
+def parse_address(text: str) -> Address:
+    """``HOST:PORT`` → (host, port); raises ValueError naming the text."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"address {text!r} is not HOST:PORT")
+    try:
+        number = int(port)
+    except ValueError:
+        raise ValueError(f"address {text!r}: port {port!r} is not a number") from None
+    if not 0 <= number <= 65535:
+        raise ValueError(f"address {text!r}: port {number} is out of range")
+    return host, number
+
+
+class UdpMavlink:
+    """MAVLink 2 over one UDP socket bound to ``bind``.
+
+    Args:
+        bind: local (host, port); port 0 picks a free one.
+        system_id, component_id: our identity in packed messages.
+    """
+
+    def __init__(self, bind: Address, system_id: int, component_id: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.address: Address = self.sock.getsockname()
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parser = mavlink.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.counters = LinkCounters()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        return msg.pack(self.mav)
+
+    def send_bytes(self, frame: bytes, addr: Address) -> None:
+        try:
+            self.sock.sendto(frame, addr)
+        except OSError:
+            # Nobody listening (ICMP refused) or a full buffer: telemetry is best effort.
+            self.counters.send_errors += 1
+
+    def send(self, msg: mavlink.MAVLink_message, addr: Address) -> bytes:
+        frame = msg.pack(self.mav)
+        self.send_bytes(frame, addr)
+        return frame
+
+    def receive(self) -> Iterator[tuple[mavlink.MAVLink_message, Address, bytes]]:
+        """Every message waiting on the socket now, with its sender and raw datagram."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                continue  # ICMP from an earlier send to a closed port; not an input
+            self.counters.datagrams += 1
+            for msg in self._parse(data):
+                yield msg, addr, data
+
+    def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        parser = self._parser
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises many types on garbage
+            messages = []
+            self.counters.malformed += 1
+        finally:
+            # Reset the parser between datagrams (pymavlink keeps a stream buffer).
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+            parser.have_prefix_error = False
+        good = []
+        for msg in messages:
+            if msg.get_type() in ("BAD_DATA", "UNKNOWN") or msg.get_msgId() < 0:
+                self.counters.malformed += 1
+            else:
+                good.append(msg)
+        self.counters.messages += len(good)
+        if not messages and data:
+            self.counters.malformed += 1
+        return good
