@@ -162,7 +162,7 @@ class Onboard:
             (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz),
             (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
         )  # fmt: skip
-        if not all(math.isfinite(v) for v in state) or not 0.99 < sum(v * v for v in state[6:10]) < 1.01:
+        if not math.isfinite(sum(state)) or not 0.99 < sum(v * v for v in state[6:10]) < 1.01:
             self.counters["refused"] += 1
             self.statustext(M.MAV_SEVERITY_ERROR, "simulator state refused: not finite or not a unit quaternion")
             return
