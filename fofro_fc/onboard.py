@@ -122,7 +122,7 @@ class Onboard:
                 self._guarded(self._on_gcs_message, msg, addr)
         if self.sim in readable:
             latest = None
-            for msg, _, _ in self.sim.receive():
+            for msg, _, _ in self.sim.receive(max_datagrams=1):
                 if msg.get_msgId() == M.MAVLINK_MSG_ID_ODOMETRY:
                     if latest is not None:
                         self.counters["skipped_states"] = self.counters.get("skipped_states", 0) + 1

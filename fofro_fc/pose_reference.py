@@ -43,6 +43,7 @@ class PoseReferenceGenerator:
         self.dt_s = dt_s
         self._pos_filter = Prefilter(state[0:3], order, pos_cutoff_hz, dt_s)
         self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, dt_s)
+        self._trajectory: tuple[Vec3, Vec3, Vec3, float] | None = None
         self.hold(state)
 
     def configure(self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float) -> None:
@@ -56,13 +57,18 @@ class PoseReferenceGenerator:
     # -- targets -------------------------------------------------------------------------
 
     def hold(self, state: Sequence[float]) -> None:
-        """Hold the pose of ``state``: the reference restarts there, at rest."""
+        """Hold the pose of ``state``: the reference restarts there, at rest.
+
+        The filters are reset lazily, at the next :meth:`step`: a disarmed vehicle holds
+        its pose every control step, and resetting the filters each time costs more than
+        the rest of a disarmed step.
+        """
         pos = (state[0], state[1], state[2])
         q = (state[6], state[7], state[8], state[9])
-        self._pos_filter.reset(pos)
-        self._att_filter.reset(ZERO)
         self._q_ref = q
         self.current = Reference(pos, ZERO, ZERO, q, ZERO, ZERO)
+        self._filters_stale = True
+        self._trajectory = None
         self.set_position(pos)
         self.set_attitude(q)
 
@@ -94,16 +100,20 @@ class PoseReferenceGenerator:
         self._rate_target = omega_flu_radps
 
     def _resume_filter_from_trajectory(self) -> None:
-        if getattr(self, "_trajectory", None) is not None:
+        if self._trajectory is not None:
             ref = self.current
             self._pos_filter.reset(ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2)
-        self._trajectory: tuple[Vec3, Vec3, Vec3, float] | None = None
+        self._trajectory = None
 
     # -- the step ------------------------------------------------------------------------
 
     def step(self) -> Reference:
         """The reference for the current control step; then advance the filters one step."""
         dt = self.dt_s
+        if self._filters_stale:
+            self._filters_stale = False
+            self._pos_filter.reset(self.current.pos_enu_m)
+            self._att_filter.reset(ZERO)
         pos, vel, acc = self._position_step(dt)
         q_d, omega_d, omega_dot_d = self._attitude_step(dt)
         self.current = Reference(pos, vel, acc, q_d, omega_d, omega_dot_d)

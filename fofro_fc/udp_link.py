@@ -77,9 +77,13 @@ class UdpMavlink:
         self.send_bytes(frame, addr)
         return frame
 
-    def receive(self) -> Iterator[tuple[mavlink.MAVLink_message, Address, bytes]]:
-        """Every message waiting on the socket now, with its sender and raw datagram."""
-        while True:
+    def receive(self, max_datagrams: int = 64) -> Iterator[tuple[mavlink.MAVLink_message, Address, bytes]]:
+        """The messages of up to ``max_datagrams`` waiting datagrams, with sender and raw bytes.
+
+        The lockstep loop asks for one datagram at a time: the extra ``recvfrom`` that would
+        only learn that the queue is empty costs as much as the step's useful I/O.
+        """
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):

@@ -31,10 +31,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from fofro_fc.modes import FlightMode
 from fofro_fc.quaternion import Quat, Vec3, angle_between
 from ground import params
 from ground.errors import CommandRefused, GroundError, LinkLost, ParamError, VehicleTimeout
-from ground.modes import FlightMode, mode_from_custom
 from ground.targets import AttitudeTarget, PositionTarget, Target
 
 DEFAULT_CONNECT = "udpin:127.0.0.1:14550"
@@ -78,8 +78,14 @@ class Telemetry:
 
     @property
     def mode(self) -> FlightMode | None:
+        """The mode the HEARTBEAT reports; None before one, or for a mode this client does not know."""
         hb = self.messages.get("HEARTBEAT")
-        return None if hb is None else mode_from_custom(hb.custom_mode)
+        if hb is None:
+            return None
+        try:
+            return FlightMode.from_custom_mode(hb.custom_mode)
+        except ValueError:
+            return None
 
     @property
     def armed(self) -> bool | None:
@@ -376,11 +382,11 @@ class GroundClient:
             self._packer.send(msg)
 
     @contextmanager
-    def _subscribe(self, *types: str) -> Iterator[queue.SimpleQueue[Any]]:
-        """A queue of every message of ``types`` that arrives while the block runs.
-
-        STATUSTEXTs arrive as :class:`StatusText`. Subscribing before sending a request means a
-        fast reply cannot be missed.
+    def subscribe(self, *types: str) -> Iterator[queue.SimpleQueue[Any]]:
+        """``with client.subscribe("LOCAL_POSITION_NED") as inbox:``: a queue of every message of
+        ``types`` from the vehicle that arrives while the block runs (the latest-value store
+        keeps only one per type). STATUSTEXTs arrive as :class:`StatusText`. Subscribing
+        before sending a request means a fast reply cannot be missed.
         """
         entry = (frozenset(types), queue.SimpleQueue())
         with self._cond:
@@ -415,8 +421,9 @@ class GroundClient:
                         deadline = time.monotonic() + self.request_timeout_s
                         continue
                     return item
+        said = f" (the vehicle said: {texts[-1].text})" if texts else ""
         raise VehicleTimeout(f"{what}: no {reply_type} after {self.request_retries + 1} attempts "
-                             f"of {self.request_timeout_s:g} s")
+                             f"of {self.request_timeout_s:g} s{said}")
 
     def _reason(self, inbox: queue.SimpleQueue[Any], texts: list[StatusText]) -> str | None:
         """The vehicle's STATUSTEXT explaining a refusal; it may follow the reply, so wait a bit."""
@@ -458,7 +465,7 @@ class GroundClient:
 
     def wait_heartbeat(self, timeout_s: float = 10.0) -> MESSAGE:
         """Wait (wall s) for a HEARTBEAT of the FOFRO vehicle; GroundError if another kind answers."""
-        with self._subscribe("HEARTBEAT") as inbox:
+        with self.subscribe("HEARTBEAT") as inbox:
             hb = self._latest.get("HEARTBEAT")
             if hb is None:
                 try:
@@ -533,7 +540,7 @@ class GroundClient:
                 self.target_system, self.target_component, command, attempt, *padded))
 
         texts: list[StatusText] = []
-        with self._request_lock, self._subscribe("COMMAND_ACK", "STATUSTEXT") as inbox:
+        with self._request_lock, self.subscribe("COMMAND_ACK", "STATUSTEXT") as inbox:
             ack = self._request(send, lambda m: m.command == command and self._addressed_to_us(m),
                                 "COMMAND_ACK", what, inbox, texts)
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
@@ -551,8 +558,9 @@ class GroundClient:
 
     def set_mode(self, mode: FlightMode) -> None:
         """MAV_CMD_DO_SET_MODE with PX4's main/sub mode. OFFBOARD needs an active stream."""
+        main, sub = mode.value
         self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     mode.main, mode.sub, what=f"mode {mode.name}")
+                     main, sub, what=f"mode {mode.name}")
 
     def set_message_interval(self, message_id: int, rate_hz: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL: ``rate_hz`` > 0 in vehicle time, 0 stops the message."""
@@ -563,7 +571,7 @@ class GroundClient:
     def request_message(self, message_id: int) -> MESSAGE:
         """MAV_CMD_REQUEST_MESSAGE; return the requested message once it arrives."""
         msg_type = mavlink.mavlink_map[message_id].msgname
-        with self._subscribe(msg_type) as inbox:
+        with self.subscribe(msg_type) as inbox:
             self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, message_id, what=f"request {msg_type}")
             try:
                 return inbox.get(timeout=self.request_timeout_s)
@@ -696,7 +704,7 @@ class GroundClient:
         """Send until a PARAM_VALUE for ``name`` comes back; ``refused(reply)`` returns an error
         text if the reply shows a refusal, raised as :class:`ParamError` with the reason."""
         texts: list[StatusText] = []
-        with self._request_lock, self._subscribe("PARAM_VALUE", "STATUSTEXT") as inbox:
+        with self._request_lock, self.subscribe("PARAM_VALUE", "STATUSTEXT") as inbox:
             reply = self._request(lambda _attempt: self._send(message()),
                                   lambda m: m.param_id == name, "PARAM_VALUE", what, inbox, texts)
             error = refused(reply) if refused is not None else None
@@ -729,12 +737,13 @@ class GroundClient:
         _check_param_name(name)
         reply = self._param_request(name, lambda: mavlink.MAVLink_param_request_read_message(
             self.target_system, self.target_component, name.encode(), -1),
-            f"param get {name} (unknown parameter?)")
+            f"param get {name}")
         return self._decode(reply)
 
     def param_set(self, name: str, value: params.ParamValue) -> params.ParamValue:
         """Set a parameter (PARAM_SET in the type the vehicle reports) and return the value the
-        vehicle confirms. A refusal comes back as the unchanged value: :class:`ParamError`."""
+        vehicle confirms. A refusal comes back as the unchanged value: :class:`ParamError`.
+        ValueError if ``value`` does not fit the parameter's type."""
         _check_param_name(name)
         if name not in self._param_types:
             self.param_get(name)
@@ -743,7 +752,7 @@ class GroundClient:
         try:
             wire = params.encode_value(value, param_type, bytewise)
         except ValueError as exc:
-            raise ParamError(f"param {name} = {value}: {exc}") from None
+            raise ValueError(f"param {name} = {value}: {exc}") from None
         expected = params.decode_value(wire, param_type, bytewise)
 
         def refused(reply: MESSAGE) -> str | None:
@@ -760,7 +769,7 @@ class GroundClient:
         one by one. Raises :class:`ParamError` if some never arrive."""
         received: dict[int, MESSAGE] = {}
         count: int | None = None
-        with self._request_lock, self._subscribe("PARAM_VALUE") as inbox:
+        with self._request_lock, self.subscribe("PARAM_VALUE") as inbox:
             self._send(mavlink.MAVLink_param_request_list_message(self.target_system, self.target_component))
             for _round in range(self.request_retries + 2):
                 # Collect until complete, or until the vehicle has gone quiet for one timeout.

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fofro_fc import frames
 from fofro_fc.quaternion import Quat, Vec3, euler123_to_quat, norm, quat_to_euler123
+from fofro_fc.setpoints import QUATERNION_NORM_TOLERANCE
 
 _POSITION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
                     | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
@@ -26,8 +27,6 @@ _ACCELERATION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
 _BODY_RATES_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-# The quaternion tolerance the vehicle applies (DESIGN.md: off by more than 1 % is refused).
-_QUAT_NORM_TOLERANCE = 0.01
 _FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
 
 
@@ -127,7 +126,8 @@ class AttitudeTarget:
         if len(self.q_ned_frd) != 4:
             raise ValueError(f"quaternion must have 4 components, got {self.q_ned_frd}")
         _check_finite("quaternion", tuple(self.q_ned_frd))
-        if abs(norm(self.q_ned_frd) - 1.0) > _QUAT_NORM_TOLERANCE:
+        # Refuse here what the vehicle would refuse (DESIGN.md: norm off by more than 1 %).
+        if abs(norm(self.q_ned_frd) - 1.0) > QUATERNION_NORM_TOLERANCE:
             raise ValueError(f"quaternion must be unit (norm {norm(self.q_ned_frd):.4f}): {self.q_ned_frd}")
         if self.body_rates_frd_radps is not None:
             if len(self.body_rates_frd_radps) != 3:

@@ -26,13 +26,13 @@ def quaternion_errors(run: PaperRun) -> np.ndarray:
     return out
 
 
-def _stats(t: np.ndarray, err: np.ndarray, after_s: float) -> dict[str, float]:
-    late = err[t >= after_s]
+def _stats(t: np.ndarray, err: np.ndarray, after_s: float) -> dict[str, float | None]:
+    late = err[t >= after_s]  # empty for a run shorter than after_s: reported as null
     return {
         "rms": float(np.sqrt(np.mean(err**2))),
         "max": float(np.max(err)),
-        f"rms_after_{after_s:g}s": float(np.sqrt(np.mean(late**2))),
-        f"max_after_{after_s:g}s": float(np.max(late)),
+        f"rms_after_{after_s:g}s": float(np.sqrt(np.mean(late**2))) if late.size else None,
+        f"max_after_{after_s:g}s": float(np.max(late)) if late.size else None,
     }
 
 
@@ -45,8 +45,9 @@ def summary(run: PaperRun) -> dict[str, object]:
     omega = run.table[:, COLUMNS.index("Omega1") :]
     force = run.table[:, COLUMNS.index("Fx") : COLUMNS.index("Fx") + 3]
     torque = run.table[:, COLUMNS.index("Mx") : COLUMNS.index("Mx") + 3]
-    # Body x axis in ENU: its elevation is the pitch the vehicle actually reached.
-    body_x_up = np.array([to_dcm(tuple(q))[2][0] for q in run.table[:, 7:11]])
+    # Body x axis in ENU: its elevation (either sign) is the pitch the vehicle actually reached.
+    # θ = +90° about body y (FLU) points the nose down, so the magnitude is what counts.
+    body_x_up = np.abs([to_dcm(tuple(q))[2][0] for q in run.table[:, 7:11]])
     return {
         "duration_s": float(t[-1]),
         "control_steps": run.steps,

@@ -34,7 +34,7 @@ from functools import cached_property
 import numpy as np
 
 from fofro_fc.airframe import Airframe
-from fofro_fc.quaternion import Quat, Vec3, to_dcm
+from fofro_fc.quaternion import IDENTITY, Quat, Vec3, to_dcm
 
 # The paper gives only the rotor arm offsets L1 (top) and L2 (bottom) of eq. (4); the hull
 # adds a rotor-guard margin to those and a horizontal half-width for the rotor discs.
@@ -121,9 +121,11 @@ class ContactModel:
         contact is possible, whatever the attitude."""
         return math.sqrt(2.0 * self.half_width_m**2 + max(self.top_m, self.bottom_m) ** 2)
 
-    def resting_height_m(self) -> float:
-        """ENU Z of the centre of mass at rest, level, on the bottom face, m."""
-        return self.bottom_m - self.weight_n / (4.0 * self.stiffness_npm)
+    def resting_height_m(self, q: Quat = IDENTITY) -> float:
+        """ENU Z of the centre of mass that puts the lowest hull corner at the static depth
+        of a face, ``W / 4k``, for attitude ``q`` (body FLU → ENU), m. Level (the default)
+        this is the exact rest point on the bottom face; tilted, a start just touching."""
+        return -self.weight_n / (4.0 * self.stiffness_npm) - self.lowest_point_m(0.0, q)
 
     def lowest_point_m(self, z_m: float, q: Quat) -> float:
         """ENU Z of the lowest hull corner for the centre of mass at height ``z_m``, attitude

@@ -67,7 +67,8 @@ def test_hypothesis_reproduces_wrench(unit, exponent):
     omega = allocate(w)
     assert np.all(np.isfinite(omega)) and np.all(omega >= 0.0)
     produced = G0 @ omega**2
-    np.testing.assert_allclose(produced, w, rtol=0, atol=1e-13 * max(np.abs(w).max(), 1e-300))
+    # (+1e-300: squaring a subnormal √c loses relative precision; nothing physical is that small)
+    np.testing.assert_allclose(produced, w, rtol=0, atol=1e-13 * np.abs(w).max() + 1e-300)
     for j, k in ROTOR_PAIRS:
         assert omega[j - 1] == 0.0 or omega[k - 1] == 0.0
 

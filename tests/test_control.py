@@ -17,6 +17,7 @@ from fofro_fc.control import (
     PositionController,
     StsmcGains,
     attitude_disturbance_bound,
+    disturbance_bounds,
     paper_attitude_gains,
     paper_position_gains,
     position_disturbance_bound,
@@ -235,21 +236,24 @@ def test_wrong_gain_length_is_refused():
         StsmcGains((7.0, 7.0, 7.0), (1.0, 1.0), (1.0, 1.0, 1.0), "att")
 
 
-def test_setting_gains_on_the_controller_checks_51_and_61():
-    """Issue 2: "the gain conditions (51) and (61) are checked when gains are set".
-
-    With the paper's airframe and disturbance (ρ ≈ 1.04/0.89/1.38 and ρ' ≈ 0.19), a k2 of
-    0.5 violates (51) on y and (61) on every axis; building the controllers with such gains must
-    warn, naming the gain.
-    """
-    weak_att = StsmcGains((7.0, 7.0, 7.0), (17.73, 17.73, 25.49), (70.0, 0.5, 150.0), "att")
-    weak_pos = StsmcGains((7.0, 7.0, 7.0), (17.73, 17.73, 25.49), (70.0, 70.0, 0.1), "pos")
-    with pytest.warns(GainConditionWarning, match=r"att\.k2\[1\]"):
-        AttitudeController(AF, weak_att, DT)
-    with pytest.warns(GainConditionWarning, match=r"pos\.k2\[2\]"):
-        PositionController(AF, weak_pos, DT)
-    with pytest.warns(GainConditionWarning, match=r"att\.k2\[1\]"):
-        PoseController(AF, weak_att, paper_position_gains(), DT)
+def test_disturbance_bounds_of_eq76_and_the_check_the_fc_runs_when_gains_are_set():
+    """``disturbance_bounds`` is what the flight controller checks (51)/(61) against when gains
+    are set (``Onboard.check_gain_conditions``): ρ for |D_M,i| ≤ 1 N·m and ρ' for
+    |D_F,i| ≤ 1 N + C_D,i·v_max (76)."""
+    rho, rho_p = disturbance_bounds(AF, 30.0)
+    np.testing.assert_allclose(rho, attitude_disturbance_bound(AF, (1.0, 1.0, 1.0)), rtol=1e-15)
+    np.testing.assert_allclose(rho_p, (8.5 / 5.3, 8.5 / 5.3, 23.5 / 5.3), rtol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert paper_attitude_gains().check_conditions(rho, "51") == []
+        assert paper_position_gains().check_conditions(rho_p, "61") == []
+    # ρ'_z = 4.43 at 30 m/s: a k2'_z of 4 is enough at rest but not at that speed.
+    weak = StsmcGains((7.0, 7.0, 7.0), (17.73, 17.73, 25.49), (70.0, 70.0, 4.0), "pos")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert weak.check_conditions(disturbance_bounds(AF, 0.0)[1], "61") == []
+    with pytest.warns(GainConditionWarning, match=r"pos\.k2\[2\] = 4\.0 violates \(61\).*4\.434"):
+        assert len(weak.check_conditions(rho_p, "61")) == 1
 
 
 # ---------------------------------------------------------------- closed loop: S and S'
