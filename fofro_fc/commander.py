@@ -240,11 +240,9 @@ class Commander:
                 self.landed_state = LandedState.ON_GROUND
                 self._ground_height_m = state[2]
             return
-        if self.landed_state is LandedState.ON_GROUND and self.mode is not FlightMode.LAND:
-            if height > AIRBORNE_CLIMB_M:
-                self.landed_state = LandedState.IN_AIR
-            return
-        if self.mode is FlightMode.LAND:
+        if self.mode is FlightMode.TAKEOFF:
+            self.landed_state = LandedState.TAKEOFF
+        elif self.mode is FlightMode.LAND:
             self.landed_state = LandedState.LANDING
             # The descent target runs on below a vehicle that has stopped: it is on the ground.
             blocked = self.reference.current.pos_enu_m[2] < state[2] - 0.3
@@ -254,6 +252,8 @@ class Commander:
                 self.armed = False
                 self.mode = FlightMode.HOLD
                 self.notify(6, "landed, disarmed")
+        elif self.landed_state is not LandedState.ON_GROUND or height > AIRBORNE_CLIMB_M:
+            self.landed_state = LandedState.IN_AIR
 
     def _still(self, now_s: float, speed_mps: float) -> bool:
         """True once the speed has stayed below LANDED_SPEED_MPS for LANDED_DWELL_S."""

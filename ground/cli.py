@@ -72,13 +72,19 @@ def param_value(text: str) -> int | float:
 
 def _connect(args: argparse.Namespace) -> GroundClient:
     try:
-        return GroundClient.connect(args.connect, heartbeat_timeout_s=args.timeout)
+        client = GroundClient(args.connect)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
         raise GroundError(f"cannot open {args.connect}: {exc.strerror or exc} "
                           "(another ground station on that port? try --connect udpin:127.0.0.1:14540)"
                           ) from None
+    try:
+        client.wait_heartbeat(args.timeout)
+    except BaseException:
+        client.close()
+        raise
+    return client
 
 
 def _run(action: Callable[[GroundClient, argparse.Namespace], None]

@@ -1,0 +1,48 @@
+"""Shared fixtures: a real sim + FC stack in lockstep on free loopback ports."""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator
+
+import pytest
+
+from fofro_fc.sitl import Stack, free_udp_port
+from ground.client import GroundClient
+
+
+@pytest.fixture
+def sitl_stack(request: pytest.FixtureRequest) -> Iterator[tuple[Stack, int]]:
+    """``fofro sim`` and ``fofro fc`` as processes in lockstep, as fast as possible.
+
+    Yields the stack and the loopback port its telemetry goes to. Pass simulator options
+    with ``@pytest.mark.sim_args("--scenario", "paper")``. On teardown both processes must
+    exit cleanly (code 0) within the stack's grace period.
+    """
+    marker = request.node.get_closest_marker("sim_args")
+    gcs_port = free_udp_port()
+    stack = Stack(speed="max", gcs_outputs=(f"127.0.0.1:{gcs_port}",),
+                  extra_sim_args=tuple(marker.args) if marker else ())
+    stack.start()
+    try:
+        yield stack, gcs_port
+    finally:
+        failed = stack.failed()
+        codes = stack.stop()
+    assert not failed, f"a part of the stack died during the test: {failed}"
+    assert all(code in (0, -signal.SIGTERM) for code in codes.values()), f"unclean exit: {codes}"
+
+
+@pytest.fixture
+def vehicle(sitl_stack: tuple[Stack, int]) -> Iterator[GroundClient]:
+    """A ground client connected to a freshly booted vehicle (heartbeat received)."""
+    _, port = sitl_stack
+    client = GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0)
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "sim_args(*args): extra `fofro sim` options for sitl_stack")
