@@ -35,6 +35,8 @@ COMPONENT_ID = M.MAV_COMP_ID_AUTOPILOT1
 DT_S = 0.001
 FORCE_DISARM_MAGIC = 21196
 SIM_HELLO_PERIOD_S = 0.5  # heartbeats to the simulator until it answers (wall time)
+GCS_DATAGRAMS_PER_POLL = 16  # the control step comes first; a flood waits in the socket
+REFUSAL_TEXTS_PER_S = 5  # refusals are always counted and ACKed, but a flood is not echoed
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home, for familiarity
 
 OUTCOME_RESULT = {
@@ -94,6 +96,9 @@ class Onboard:
         self._last_hello_wall = -math.inf
         self._sim_lost_reported = False
         self._param_dirty = False
+        self._refusal_window_wall = -math.inf
+        self._refusal_texts = 0
+        self._refusals_untold = 0
         params.on_change(self._on_param_change)
 
     # -- time ------------------------------------------------------------------------------
@@ -118,7 +123,7 @@ class Onboard:
         readable, _, _ = select.select([self.gcs, self.sim], [], [], timeout_s)
         # GCS first: whatever it sent before this state takes effect at this step.
         if self.gcs in readable:
-            for msg, addr, _ in self.gcs.receive():
+            for msg, addr, _ in self.gcs.receive(GCS_DATAGRAMS_PER_POLL):
                 self._guarded(self._on_gcs_message, msg, addr)
         if self.sim in readable:
             latest = None
@@ -135,8 +140,7 @@ class Onboard:
         try:
             handler(*args)
         except Exception as exc:  # noqa: BLE001 - the loop must survive any input
-            self.counters["refused"] += 1
-            self.statustext(M.MAV_SEVERITY_ERROR, f"input dropped: {type(exc).__name__}: {exc}")
+            self._refusal(f"input dropped: {type(exc).__name__}: {exc}")
 
     def _wall_tasks(self) -> None:
         wall = self.wall()
@@ -249,8 +253,21 @@ class Onboard:
         return Limits(p["TGT_MAX_DIST"], p["TGT_MAX_VEL"], p["TGT_MAX_ACC"], p["TGT_MAX_RATE"])
 
     def _refuse(self, what: str, exc: Exception) -> None:
+        self._refusal(f"{what} refused: {exc}")
+
+    def _refusal(self, text: str) -> None:
+        """Count a refusal and say why, at most REFUSAL_TEXTS_PER_S times per wall second."""
         self.counters["refused"] += 1
-        self.statustext(M.MAV_SEVERITY_WARNING, f"{what} refused: {exc}")
+        wall = self.wall()
+        if wall - self._refusal_window_wall >= 1.0:
+            if self._refusals_untold:
+                self.statustext(M.MAV_SEVERITY_WARNING, f"{self._refusals_untold} more inputs refused")
+            self._refusal_window_wall, self._refusal_texts, self._refusals_untold = wall, 0, 0
+        if self._refusal_texts < REFUSAL_TEXTS_PER_S:
+            self._refusal_texts += 1
+            self.statustext(M.MAV_SEVERITY_WARNING, text)
+        else:
+            self._refusals_untold += 1
 
     def _on_position_target(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         if self.state is None:
@@ -283,8 +300,7 @@ class Onboard:
         except (ValueError, TypeError, OverflowError) as exc:
             result, text = M.MAV_RESULT_DENIED, f"command {msg.command} refused: {exc}"
         if result != M.MAV_RESULT_ACCEPTED and text:
-            self.counters["refused"] += 1
-            self.statustext(M.MAV_SEVERITY_WARNING, text)
+            self._refusal(text)
         self.gcs.send(
             M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
             addr,

@@ -1,7 +1,7 @@
 """A non-blocking UDP MAVLink 2 endpoint: one socket, datagram-exact parsing, counters.
 
-Each datagram is parsed on its own: bytes left over from a truncated or corrupt datagram are
-dropped instead of being glued to the next one, so one bad datagram costs only itself.
+Each datagram is parsed on its own, as whole frames: bytes of a truncated or corrupt datagram
+are never glued to the next one, so one bad datagram costs only itself.
 """
 
 from __future__ import annotations
@@ -52,8 +52,6 @@ class UdpMavlink:
         self.sock.setblocking(False)
         self.address: Address = self.sock.getsockname()
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
         self.counters = LinkCounters()
 
     def fileno(self) -> int:
@@ -95,25 +93,40 @@ class UdpMavlink:
                 yield msg, addr, data
 
     def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        parser = self._parser
-        try:
-            messages = parser.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises many types on garbage
-            messages = []
+        frames = split_frames(data)
+        if frames is None:
             self.counters.malformed += 1
-        finally:
-            # Reset the parser between datagrams (pymavlink keeps a stream buffer).
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-            parser.have_prefix_error = False
+            return []
         good = []
-        for msg in messages:
-            if msg.get_type() in ("BAD_DATA", "UNKNOWN") or msg.get_msgId() < 0:
+        for frame in frames:
+            try:
+                msg = self.mav.decode(bytearray(frame))
+            except Exception:  # noqa: BLE001 - pymavlink raises several types on bad frames
+                self.counters.malformed += 1
+                continue
+            if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
                 self.counters.malformed += 1
             else:
                 good.append(msg)
         self.counters.messages += len(good)
-        if not messages and data:
-            self.counters.malformed += 1
         return good
+
+
+def split_frames(data: bytes) -> list[bytes] | None:
+    """Cut a datagram into MAVLink frames by their length bytes, or None if they do not tile
+    it exactly. Garbage is rejected here in a microsecond instead of being scanned byte by
+    byte by pymavlink's stream parser, which keeps a flood of it from starving the loop."""
+    frames = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] == 0xFD and i + 3 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)  # v2, +signature
+        elif data[i] == 0xFE and i + 2 <= n:
+            size = 8 + data[i + 1]  # v1
+        else:
+            return None
+        if i + size > n:
+            return None
+        frames.append(data[i : i + size])
+        i += size
+    return frames

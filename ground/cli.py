@@ -20,6 +20,7 @@ from fofro_fc.quaternion import quat_to_euler123
 from ground.client import DEFAULT_CONNECT, GroundClient, Telemetry
 from ground.errors import GroundError, VehicleTimeout
 from ground.mission import DEFAULT_RATE_HZ, fly_paper_mission
+from ground.targets import AttitudeTarget
 
 _SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 
@@ -51,6 +52,16 @@ def float_list(count: int) -> Callable[[str], tuple[float, ...]]:
             raise argparse.ArgumentTypeError(f"need {count} comma-separated numbers, got {text!r}")
         return tuple(finite_float(p) for p in parts)
     return parse
+
+
+def unit_quaternion(text: str) -> tuple[float, ...]:
+    """argparse type: ``w,x,y,z``, a unit quaternion (within the vehicle's 1 %)."""
+    q = float_list(4)(text)
+    try:
+        AttitudeTarget(q)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return q
 
 
 def mode_name(text: str) -> FlightMode:
@@ -172,7 +183,7 @@ def _after_reached(client: GroundClient, args: argparse.Namespace, tel: Telemetr
 
 def _goto(client: GroundClient, args: argparse.Namespace) -> None:
     _require_armed(client)
-    a, b, c = args.coords
+    a, b, c = args.c1, args.c2, args.c3
     options = {"tolerance_m": args.tolerance, "timeout_s": args.reach_timeout, "rate_hz": args.rate}
     yaw = None if args.yaw is None else math.radians(args.yaw)
     goto = client.goto_enu if args.enu else client.goto_ned
@@ -266,8 +277,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = add("goto", _goto, "fly to a position (NED, or ENU with --enu), optionally with a heading",
             "Fly to N E D (metres, NED: D = -20 is 20 m up), or E N U with --enu." + stream_note,
             (streaming,))
-    p.add_argument("coords", type=finite_float, nargs=3, metavar=("N", "E", "D"),
-                   help="target position, m (E N U with --enu)")
+    for dest, ned, enu in (("c1", "N", "E"), ("c2", "E", "N"), ("c3", "D", "U")):
+        p.add_argument(dest, type=finite_float, metavar=ned, help=f"m ({enu} with --enu)")
     p.add_argument("--yaw", type=finite_float, metavar="DEG",
                    help="heading, deg (NED: from north clockwise; --enu: from east counter-clockwise); "
                    "asks for a level attitude")
@@ -279,7 +290,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Hold an attitude, given as a quaternion body FRD → NED or as the paper's Euler 1-2-3 "
             "angles of body FLU in ENU (degrees)." + stream_note, (streaming,))
     group = p.add_mutually_exclusive_group(required=True)
-    group.add_argument("--quat", type=float_list(4), metavar="W,X,Y,Z",
+    group.add_argument("--quat", type=unit_quaternion, metavar="W,X,Y,Z",
                        help="unit quaternion body FRD → NED, scalar first")
     group.add_argument("--euler", type=float_list(3), metavar="ROLL,PITCH,YAW",
                        help="Euler 1-2-3 (φ, θ, ψ) of FLU in ENU, deg, as eq. (63)")

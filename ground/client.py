@@ -331,8 +331,11 @@ class GroundClient:
             if msg_type == "PARAM_VALUE":
                 self._param_types[msg.param_id] = msg.param_type
             for types, inbox in self._subscribers:
-                if msg_type in types:
-                    inbox.put(status if msg_type == "STATUSTEXT" else msg)
+                if msg_type != "STATUSTEXT":
+                    if msg_type in types:
+                        inbox.put(msg)
+                elif status is not None and msg_type in types:
+                    inbox.put(status)  # only whole texts: chunks of a long one wait for the rest
             self._cond.notify_all()
         due = self._stream_due_us
         if due is not None and self._time_us is not None and self._time_us >= due:

@@ -28,6 +28,7 @@ from ground.targets import AttitudeTarget, PositionTarget, Target
 
 DEFAULT_RATE_HZ = 50.0
 TELEMETRY_RATE_HZ = 50.0  # DESIGN.md: states and targets are reported at 50 Hz
+READY_TIMEOUT_S = 10.0
 SUMMARY_AFTER_S = 10.0  # as `fofro paper`: the second figure leaves out the initial transient
 # A target sample this far from its state sample (a lost datagram) is not interpolated across.
 _MAX_PAIR_GAP_US = 50_000
@@ -132,6 +133,9 @@ def fly_paper_mission(client: GroundClient, *, duration_s: float = DURATION_S,
     def source(vehicle_time_s: float) -> tuple[Target, Target]:
         return paper_targets(0.0 if t0_us is None else max(0.0, vehicle_time_s - t0_us / 1e6))
 
+    # A vehicle that has just started may have no state yet, and would refuse to arm.
+    client.wait_until(lambda tel: tel.position_ned_m is not None, timeout_s=READY_TIMEOUT_S,
+                      wall_timeout_s=READY_TIMEOUT_S, what="vehicle state (LOCAL_POSITION_NED)")
     if not client.telemetry().armed:
         client.arm()
     faster_clock = rate_hz > TELEMETRY_RATE_HZ

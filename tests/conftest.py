@@ -16,12 +16,14 @@ def sitl_stack(request: pytest.FixtureRequest) -> Iterator[tuple[Stack, int]]:
     """``fofro sim`` and ``fofro fc`` as processes in lockstep, as fast as possible.
 
     Yields the stack and the loopback port its telemetry goes to. Pass simulator options
-    with ``@pytest.mark.sim_args("--scenario", "paper")``. On teardown both processes must
+    with ``@pytest.mark.sim_args("--scenario", "paper")`` and a pace other than lockstep
+    with ``@pytest.mark.sitl_speed("1")``. On teardown both processes must
     exit cleanly (code 0) within the stack's grace period.
     """
     marker = request.node.get_closest_marker("sim_args")
+    speed = request.node.get_closest_marker("sitl_speed")
     gcs_port = free_udp_port()
-    stack = Stack(speed="max", gcs_outputs=(f"127.0.0.1:{gcs_port}",),
+    stack = Stack(speed=speed.args[0] if speed else "max", gcs_outputs=(f"127.0.0.1:{gcs_port}",),
                   extra_sim_args=tuple(marker.args) if marker else ())
     stack.start()
     try:
@@ -39,6 +41,8 @@ def vehicle(sitl_stack: tuple[Stack, int]) -> Iterator[GroundClient]:
     _, port = sitl_stack
     client = GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0)
     try:
+        # The FC says hello before the simulator's first state; wait for real telemetry.
+        client.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
         yield client
     finally:
         client.close()
@@ -46,3 +50,4 @@ def vehicle(sitl_stack: tuple[Stack, int]) -> Iterator[GroundClient]:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "sim_args(*args): extra `fofro sim` options for sitl_stack")
+    config.addinivalue_line("markers", "sitl_speed(speed): `fofro sim --speed` for sitl_stack (default max)")

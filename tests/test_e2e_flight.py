@@ -115,8 +115,9 @@ def test_offboard_stream_loss_falls_back_to_hold(vehicle: GroundClient) -> None:
 @pytest.mark.sim_args("--no-ground")
 def test_bad_targets_are_refused_and_change_nothing(vehicle: GroundClient) -> None:
     vehicle.arm()
-    vehicle.goto_enu(1.0, 0.0, 2.0, tolerance_m=0.05, timeout_s=20.0)
-    before = vehicle.telemetry().position_target_ned_m
+    goal = (1.0, 0.0, -2.0)  # NED of ENU (0, 1, 2)
+    vehicle.goto_enu(0.0, 1.0, 2.0, tolerance_m=0.05, timeout_s=20.0)
+    vehicle.wait_until(lambda t: math.dist(t.position_target_ned_m, goal) < 1e-3, 10.0, what="settled")
     nan_target = mavlink.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000, math.nan, 0.0, -9.0,
         0, 0, 0, 0, 0, 0, 0, 0)
@@ -127,7 +128,7 @@ def test_bad_targets_are_refused_and_change_nothing(vehicle: GroundClient) -> No
     texts = " | ".join(s.text for s in vehicle.statustexts())
     assert "x = nan is not finite" in texts
     assert "quaternion norm 0.5" in texts
-    assert math.dist(after.position_target_ned_m, before) < 0.01
+    assert math.dist(after.position_target_ned_m, goal) < 1e-3
     with pytest.raises(GroundError, match="ATT_K1_X"):
         vehicle.param_set("ATT_K1_X", -1.0)
     assert vehicle.param_get("ATT_K1_X") == pytest.approx(17.73, abs=1e-4)

@@ -102,7 +102,7 @@ def test_unknown_custom_mode_reads_as_none() -> None:
 # --------------------------------------------------------------------------- frames
 
 @given(angles, st.floats(-1.5, 1.5), angles)
-def test_euler123_enu_attitude_target_is_the_same_rotation_in_ned(phi: float, theta: float, psi: float) -> None:
+def test_euler123_enu_target_is_the_same_rotation_in_ned(phi: float, theta: float, psi: float) -> None:
     q_enu = euler123_to_quat(phi, theta, psi)
     q_ned = AttitudeTarget.from_euler123_enu(phi, theta, psi).q_ned_frd
     # A body vector given in FRD, rotated by q_ned, is the NED form of that vector in FLU
@@ -143,7 +143,7 @@ def test_parse_address(text: str, expected: tuple) -> None:
 
 @pytest.mark.parametrize("text", ["tcp:127.0.0.1:5760", "udpin:14550", "udpout:host:0", "udpin:h:99999", "x"])
 def test_parse_address_refuses(text: str) -> None:
-    with pytest.raises(ValueError, match="udpin|port"):
+    with pytest.raises(ValueError, match=r"udpin|port"):
         parse_address(text)
 
 

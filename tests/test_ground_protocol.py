@@ -237,7 +237,7 @@ def test_heartbeat_identity_and_vehicle_time(link) -> None:
 
 
 def test_gcs_heartbeat_is_paced_in_wall_time(link) -> None:
-    peer, client = link(speed=10.0)
+    peer, _client = link(speed=10.0)
     time.sleep(1.3)  # 13 s of vehicle time: still only one or two heartbeats
     assert 1 <= len(peer.of_type("HEARTBEAT")) <= 2
 
@@ -262,8 +262,8 @@ def test_wrong_vehicle_type_is_refused(link) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         mav = M.MAVLink(None, 1, 1)
-        sock.sendto(M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 0, 3).pack(mav),
-                    ("127.0.0.1", client.local_port))
+        px4 = M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+        sock.sendto(px4.pack(mav), ("127.0.0.1", client.local_port))
         with pytest.raises(GroundError, match="not the FOFRO vehicle"):
             client.wait_heartbeat(2.0)
     finally:
@@ -272,7 +272,7 @@ def test_wrong_vehicle_type_is_refused(link) -> None:
 
 
 def test_garbage_and_other_systems_are_ignored(link) -> None:
-    peer, client = link()
+    _peer, client = link()
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         other = M.MAVLink(None, 7, 1)
@@ -299,7 +299,8 @@ def test_arm_disarm_and_force_magic(link) -> None:
 
 
 def test_refusal_names_result_and_reason(link) -> None:
-    peer, client = link(on_command=lambda p, m, n: (M.MAV_RESULT_DENIED, "pre-arm check failed: state not fresh"))
+    reason = "pre-arm check failed: state not fresh"
+    _peer, client = link(on_command=lambda p, m, n: (M.MAV_RESULT_DENIED, reason))
     with pytest.raises(CommandRefused) as info:
         client.arm()
     assert str(info.value) == "arm refused: MAV_RESULT_DENIED: pre-arm check failed: state not fresh"
@@ -342,7 +343,7 @@ def test_acks_for_other_commands_or_other_gcs_are_not_ours(link) -> None:
         peer.mav.send(M.MAVLink_command_ack_message(msg.command, M.MAV_RESULT_DENIED, 0, 0, 254, 190))
         return ACCEPT
 
-    peer, client = link(on_command=script)
+    _peer, client = link(on_command=script)
     client.arm()
 
 
@@ -371,7 +372,8 @@ def test_stream_rate_is_in_vehicle_time(link) -> None:
     # 25 Hz of vehicle time over ~2 s, although 2 s of vehicle time took only ~0.2 s of wall time.
     assert 45 <= len(stamps) <= 53
     msg = peer.of_type("SET_POSITION_TARGET_LOCAL_NED")[-1]
-    assert (msg.x, msg.y, msg.z, msg.type_mask, msg.coordinate_frame) == (1.0, 2.0, -3.0, 3576, M.MAV_FRAME_LOCAL_NED)
+    assert (msg.x, msg.y, msg.z, msg.type_mask) == (1.0, 2.0, -3.0, 3576)
+    assert msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED
 
 
 def test_stream_at_real_time(link) -> None:
@@ -402,8 +404,7 @@ def test_attitude_holds_position_and_streams_quaternion(link) -> None:
     tel = client.attitude_euler123_enu(0.0, math.pi / 2, 0.0, timeout_s=5.0)
     expected = AttitudeTarget.from_euler123_enu(0.0, math.pi / 2, 0.0).q_ned_frd
     assert angle_between(tel.q_ned_frd, expected) < 0.05
-    kinds = {m.get_type() for m in peer.of_type("SET_POSITION_TARGET_LOCAL_NED") + peer.of_type("SET_ATTITUDE_TARGET")}
-    assert kinds == {"SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"}
+    assert peer.of_type("SET_POSITION_TARGET_LOCAL_NED")  # the position held meanwhile
     assert peer.of_type("SET_ATTITUDE_TARGET")[-1].type_mask == 0b0100_0111
     client.goto_ned(0.0, 0.0, -2.0, yaw_rad=0.3, timeout_s=5.0)  # a yaw drops the attitude target
     count = len(peer.of_type("SET_ATTITUDE_TARGET"))
@@ -412,7 +413,7 @@ def test_attitude_holds_position_and_streams_quaternion(link) -> None:
 
 
 def test_stream_without_telemetry_fails_clearly(link) -> None:
-    peer, client = link(telemetry=False)
+    _peer, client = link(telemetry=False)
     with pytest.raises(VehicleTimeout, match="no time-stamped telemetry"):
         client.start_stream(20.0, timeout_s=0.3)
 
@@ -420,7 +421,7 @@ def test_stream_without_telemetry_fails_clearly(link) -> None:
 # --------------------------------------------------------------------------- waiting
 
 def test_wait_until_vehicle_time_timeout(link) -> None:
-    peer, client = link(speed=10.0)
+    _peer, client = link(speed=10.0)
     start = time.monotonic()
     with pytest.raises(VehicleTimeout, match="within 2 s of vehicle time"):
         client.wait_until(lambda t: False, timeout_s=2.0, what="never")
@@ -450,15 +451,15 @@ def test_param_get_set_and_types(link) -> None:
 
 
 def test_param_refusal_names_parameter_and_value(link) -> None:
-    peer, client = link(refuse_params={"POS_K1"})
-    with pytest.raises(ParamError, match=r"param set POS_K1 = 99 refused: the vehicle kept 1.5: .*out of range"):
+    _peer, client = link(refuse_params={"POS_K1"})
+    with pytest.raises(ParamError, match=r"param set POS_K1 = 99 refused: the vehicle kept 1\.5: .*out of"):
         client.param_set("POS_K1", 99)
-    with pytest.raises(ValueError, match="COM_MODE = 2.5"):
+    with pytest.raises(ValueError, match=r"COM_MODE = 2\.5"):
         client.param_set("COM_MODE", 2.5)
 
 
 def test_unknown_param_times_out(link) -> None:
-    peer, client = link()
+    _peer, client = link()
     with pytest.raises(VehicleTimeout, match="param get NOPE: no PARAM_VALUE"):
         client.param_get("NOPE")
 
@@ -530,8 +531,9 @@ def test_cli_errors(peer: ScriptedVehicle, capsys: pytest.CaptureFixture[str]) -
     with pytest.raises(SystemExit) as info:
         run_cli(peer, "goto", "0", "nan", "-1")
     assert info.value.code == 2
-    assert run_cli(peer, "attitude", "--quat", "2,0,0,0") == 2
-    assert "quaternion" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as info:
+        run_cli(peer, "attitude", "--quat", "2,0,0,0")
+    assert info.value.code == 2 and "quaternion must be unit" in capsys.readouterr().err
     assert run_cli(peer, "goto", "0", "0", "-1") == 1  # disarmed
     assert "arm it first" in capsys.readouterr().err
     peer.on_command = lambda p, m, n: (M.MAV_RESULT_DENIED, "not now")
@@ -559,7 +561,7 @@ def test_cli_goto_attitude_params(peer: ScriptedVehicle, capsys: pytest.CaptureF
     assert "POS_K1 = 7 refused" in capsys.readouterr().err
 
 
-def test_cli_mission_paper_writes_json(peer: ScriptedVehicle, tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_mission_paper_writes_json(peer: ScriptedVehicle, tmp_path, capsys) -> None:
     peer.speed = 20.0
     out = tmp_path / "summary.json"
     assert run_cli(peer, "mission", "paper", "--duration", "3", "--out", str(out)) == 0

@@ -1,0 +1,125 @@
+"""A flood of random and mutated datagrams on the FC's GCS port during a real-time flight:
+the control loop keeps its 1 kHz rate (no step misses its slot), the vehicle keeps tracking,
+and the FC still answers afterwards."""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import socket
+import struct
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from fofro_fc.sitl import Stack, free_udp_port
+from ground.client import GroundClient
+
+FLOOD_DATAGRAMS = 15000
+FLOOD_WALL_S = 4.0
+
+
+def _valid_frames(mav: mavlink.MAVLink) -> list[bytes]:
+    nan = math.nan
+    msgs = [
+        mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(1, 1, 31999, 0, nan, nan, nan, nan, nan, nan, nan),
+        mavlink.MAVLink_command_long_message(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 99, 7, 0, 0, 0, 0),
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x0DF8, nan, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 99, 0x0DF8, 0, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_set_position_target_local_ned_message(0, 3, 1, 1, 0x0DF8, 9, 9, -50, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0),
+        mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, [math.inf, 0.0, 0.0, 0.0], 0, 0, 0, 0),
+        mavlink.MAVLink_param_set_message(1, 1, b"ATT_K1_X", nan, mavlink.MAV_PARAM_TYPE_REAL32),
+        mavlink.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32),
+        mavlink.MAVLink_param_request_read_message(1, 1, b"", 12345),
+    ]
+    return [m.pack(mav) for m in msgs]
+
+
+def _unknown_message(rng: random.Random) -> bytes:
+    """A MAVLink 2 frame with a message id outside the dialect and a random checksum."""
+    payload = rng.randbytes(rng.randint(1, 40))
+    msgid = rng.randint(50000, 0xFFFFFF)
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 255, 190, msgid & 0xFFFF, msgid >> 16)
+    return header + payload + rng.randbytes(2)
+
+
+def _flood(port: int, frames: list[bytes], stop: threading.Event, sent: list[int]) -> None:
+    rng = random.Random(20261212)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    deadline = time.monotonic() + FLOOD_WALL_S
+    try:
+        for i in range(FLOOD_DATAGRAMS):
+            if stop.is_set() or time.monotonic() > deadline:
+                break
+            kind = i % 4
+            if kind == 0:
+                data = rng.randbytes(rng.randint(0, 300))
+            elif kind == 1:
+                frame = bytearray(rng.choice(frames))
+                for _ in range(rng.randint(1, 4)):
+                    frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
+                data = bytes(frame)
+            elif kind == 2:
+                data = rng.choice(frames)  # valid CRC, bad content
+            else:
+                data = _unknown_message(rng) if rng.random() < 0.5 else rng.choice(frames)[: rng.randint(1, 20)]
+            sock.sendto(data, ("127.0.0.1", port))
+            sent[0] += 1
+            if i % 64 == 0:
+                time.sleep(0.0005)  # bounded rate: about 10⁴ datagrams per second
+    finally:
+        sock.close()
+
+
+def _rate(vehicle: GroundClient, wall_s: float) -> float:
+    """Vehicle seconds per wall second over ``wall_s``."""
+    t0, w0 = vehicle.telemetry().vehicle_time_s, time.monotonic()
+    time.sleep(wall_s)
+    return (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
+
+
+@pytest.mark.sitl_speed("1")
+def test_flood_does_not_disturb_the_flight(tmp_path, request) -> None:
+    stats = tmp_path / "sim-stats.json"
+    stack = Stack(speed="1", gcs_outputs=(f"127.0.0.1:{(port := free_udp_port())}",),
+                  extra_sim_args=("--no-ground", "--stats", str(stats)))
+    with stack, GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as vehicle:
+        _fly_through_flood(stack, vehicle)
+    late = json.loads(stats.read_text())
+    assert late["late"] <= 5, f"{late['late']} steps missed their 1 ms slot"
+
+
+def _fly_through_flood(stack: Stack, vehicle: GroundClient) -> None:
+    vehicle.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
+    vehicle.arm()
+    vehicle.goto_enu(0.0, 0.0, 2.0, tolerance_m=0.02, timeout_s=20.0)
+    calm = _rate(vehicle, 1.0)
+    frames = _valid_frames(mavlink.MAVLink(None, 255, 190))
+    stop, sent = threading.Event(), [0]
+    flooder = threading.Thread(target=_flood, args=(stack.gcs_bind_port, frames, stop, sent), daemon=True)
+    worst = 0.0
+    flooder.start()
+    try:
+        w0 = time.monotonic()
+        t0 = vehicle.telemetry().vehicle_time_s
+        while flooder.is_alive():
+            tel = vehicle.wait_vehicle_time(0.2)
+            worst = max(worst, math.dist(tel.position_ned_m, (0.0, 0.0, -2.0)))
+            assert tel.armed, "the flood disarmed the vehicle"
+        flood_rate = (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
+    finally:
+        stop.set()
+        flooder.join(5.0)
+    assert sent[0] > 5000
+    assert flood_rate > 0.95 * calm, f"control loop slowed from {calm:.2f}× to {flood_rate:.2f}× real time"
+    assert worst < 0.02, f"tracking error reached {worst:.3f} m during the flood"
+    status = vehicle.wait_vehicle_time(1.1).get("SYS_STATUS")
+    assert status.errors_count1 > 0 and status.errors_count2 > 0  # malformed and refused are counted
+    vehicle.set_mode(vehicle.telemetry().mode)  # still answers commands with an ACK
+    assert vehicle.telemetry().armed
