@@ -171,14 +171,11 @@ def _validate(af: Airframe) -> None:
     for r, c in ((0, 1), (0, 2), (1, 2)):
         if not math.isclose(j[r][c], j[c][r], rel_tol=1e-9, abs_tol=1e-12):
             raise AirframeError(
-                f"{where}: 'inertia_kgm2' is not symmetric: [{r}][{c}]={j[r][c]} "
-                f"but [{c}][{r}]={j[c][r]}"
+                f"{where}: 'inertia_kgm2' is not symmetric: [{r}][{c}]={j[r][c]} but [{c}][{r}]={j[c][r]}"
             )
     eig = np.linalg.eigvalsh(np.array(j, dtype=float))
     if eig.min() <= 0.0:
-        raise AirframeError(
-            f"{where}: 'inertia_kgm2' is not positive definite (eigenvalues {eig.tolist()})"
-        )
+        raise AirframeError(f"{where}: 'inertia_kgm2' is not positive definite (eigenvalues {eig.tolist()})")
     cond = np.linalg.cond(af.gamma())
     if not np.isfinite(cond) or cond > 1e12:
         raise AirframeError(

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 from fofro_fc import paper
+
+HEADER = f"{'row':<44}{'best':>9}{'median':>9}  unit"
+
+
+def _row(name: str, values: list[float], unit: str, best=max) -> None:
+    print(f"{name:<44}{best(values):>9.2f}{statistics.median(values):>9.2f}  {unit}", flush=True)
 
 
 def _time_in_process(duration_s: float) -> float:
@@ -16,14 +25,60 @@ def _time_in_process(duration_s: float) -> float:
     return time.perf_counter() - start
 
 
-def run_benchmarks(repeats: int = 5) -> int:
+def _lockstep_rtf(window_s: float) -> float:
+    """Real-time factor of ``fofro sim`` + ``fofro fc`` over UDP in lockstep, armed and
+    holding a hover with all telemetry on, measured by vehicle time over a wall window."""
+    from fofro_fc.sitl import Stack, free_udp_port
+    from ground.client import GroundClient
+
+    port = free_udp_port()
+    with (
+        Stack(speed="max", scenario="paper", gcs_outputs=(f"127.0.0.1:{port}",)) as _,
+        GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as gcs,
+    ):
+        gcs.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
+        gcs.arm()
+        t0, w0 = gcs.telemetry().vehicle_time_s, time.monotonic()
+        time.sleep(window_s)
+        t1, w1 = gcs.telemetry().vehicle_time_s, time.monotonic()
+    return (t1 - t0) / (w1 - w0)
+
+
+def _realtime_period_stats(duration_s: float) -> dict[str, float]:
+    """p50/p99 of |step period - 1 ms| in real-time mode, from the simulator's statistics."""
+    from fofro_fc.sitl import Stack, free_udp_port
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "stats.json"
+        stack = Stack(
+            speed="1",
+            scenario="paper",
+            gcs_outputs=(f"127.0.0.1:{free_udp_port()}",),
+            extra_sim_args=("--duration", f"{duration_s:g}", "--stats", str(stats)),
+        )
+        with stack:
+            stack.processes["sim"].wait(duration_s + 30.0)
+        return json.loads(stats.read_text())["period"]
+
+
+def run_benchmarks(repeats: int = 5, lockstep_window_s: float = 3.0) -> int:
     duration = paper.DURATION_S
     steps = round(duration / paper.DT_S)
-    print(f"paper scenario, {duration:g} s of flight, {steps} steps of {paper.DT_S * 1e3:g} ms, "
-          f"{repeats} runs per row")
-    print(f"{'row':<34}{'best s':>9}{'median s':>10}{'steps/s':>11}{'RTF best':>10}{'RTF med':>9}")
-    times = [_time_in_process(duration) for _ in range(max(1, repeats))]
-    best, med = min(times), statistics.median(times)
-    print(f"{'in process (ref+STSMC+alloc+RK4)':<34}{best:>9.3f}{med:>10.3f}{steps / best:>11.0f}"
-          f"{duration / best:>9.1f}×{duration / med:>8.1f}×")
+    print(f"{repeats} runs per row; real-time factor = simulated s / wall s")
+    print(HEADER)
+    times = [_time_in_process(duration) for _ in range(repeats)]
+    _row(
+        f"in process, paper {duration:g} s (ref+STSMC+alloc+RK4)",
+        [duration / t for t in times],
+        "× real time",
+    )
+    _row("  steps per second", [steps / t for t in times], "steps/s")
+    rtfs = [_lockstep_rtf(lockstep_window_s) for _ in range(repeats)]
+    _row("sim + FC over UDP, lockstep, telemetry on", rtfs, "× real time")
+    period = _realtime_period_stats(5.0)
+    print(
+        f"{'real time (--speed 1), |period - 1 ms|':<44}"
+        f"p50 {period['p50_abs_dev_us']:.0f} µs, p99 {period['p99_abs_dev_us']:.0f} µs",
+        flush=True,
+    )
     return 0

@@ -44,8 +44,9 @@ def positive_int(text: str) -> int:
     return value
 
 
-def progress_printer(total: float, unit: str = "s", enabled: bool | None = None
-                     ) -> Callable[[float], None] | None:
+def progress_printer(
+    total: float, unit: str = "s", enabled: bool | None = None
+) -> Callable[[float], None] | None:
     """A callback printing ``done / total`` on stderr, or None when stderr is not a terminal."""
     if enabled is None:
         enabled = sys.stderr.isatty()

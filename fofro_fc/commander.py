@@ -45,7 +45,7 @@ class LandedState(Enum):
 
 def _tilt(q: Quat) -> float:
     """Angle (rad) between the body z axis and ENU up: acos of C(Q)[2][2]."""
-    w, x, y, z = q
+    x, y = q[1], q[2]
     return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
 
 
@@ -90,6 +90,7 @@ class Commander:
         self._position_target: PositionTarget | None = None
         self._attitude_target: AttitudeTarget | None = None
         self._attitude_is_newer = False
+        self._takeoff_height_m: float | None = None
 
     # -- queries ---------------------------------------------------------------------------
 
@@ -115,11 +116,13 @@ class Commander:
             return f"failsafe pending: {self.failsafe}"
         q = (state[6], state[7], state[8], state[9])
         if _tilt(q) > UPRIGHT_MAX_TILT_RAD:
+            # FOFRO may arm in any attitude, but only one it is told to hold.
             target = self._attitude_target
-            commanded = (
-                self.mode is FlightMode.OFFBOARD or self._attitude_target is not None
-            ) and target is not None and target.q is not None
-            if not (commanded and _angle_between(q, target.q) < COMMANDED_ATTITUDE_TOLERANCE_RAD):
+            if (
+                target is None
+                or target.q is None
+                or _angle_between(q, target.q) > COMMANDED_ATTITUDE_TOLERANCE_RAD
+            ):
                 return f"vehicle tilted {math.degrees(_tilt(q)):.0f}° and no matching attitude target"
         return None
 
@@ -135,7 +138,9 @@ class Commander:
         if self.mode is FlightMode.OFFBOARD and not self._targets_ready():
             return Outcome.DENIED, "arming refused: OFFBOARD without a target"
         self.armed = True
-        self._ground_height_m = state[2] if self.landed_state is LandedState.ON_GROUND else self._ground_height_m
+        self._ground_height_m = (
+            state[2] if self.landed_state is LandedState.ON_GROUND else self._ground_height_m
+        )
         self._enter(self.mode, state)
         self.notify(6, f"armed in {self.mode.name}")
         return Outcome.ACCEPTED, "armed"
@@ -149,8 +154,9 @@ class Commander:
         self.notify(6 if not force else 4, reason)
         return Outcome.ACCEPTED, reason
 
-    def set_mode(self, mode: FlightMode, now_s: float, wall_s: float, state: Sequence[float] | None
-                 ) -> tuple[Outcome, str]:
+    def set_mode(
+        self, mode: FlightMode, now_s: float, wall_s: float, state: Sequence[float] | None
+    ) -> tuple[Outcome, str]:
         if mode is self.mode:
             return Outcome.ACCEPTED, f"already in {mode.name}"
         if mode is FlightMode.OFFBOARD and not self.offboard_streaming(now_s, wall_s):
@@ -172,7 +178,7 @@ class Commander:
             return Outcome.DENIED, f"takeoff refused: altitude {altitude_m} m outside [0.2, 1000]"
         if not self.armed or state is None:
             return Outcome.DENIED, "takeoff refused: vehicle is disarmed"
-        self._takeoff_altitude = altitude_m
+        self._takeoff_height_m = altitude_m
         self._enter(FlightMode.TAKEOFF, state)
         self.notify(6, "mode TAKEOFF")
         return Outcome.ACCEPTED, "taking off"
@@ -216,10 +222,17 @@ class Commander:
             self._failsafe_hold(state, f"offboard stream lost for {self.params['COM_OF_LOSS_T']:g} s")
         elif self._gcs_lost(now_s, wall_s) and mode not in (FlightMode.HOLD, FlightMode.LAND):
             self._failsafe_hold(state, f"GCS heartbeat lost for {self.params['COM_DL_LOSS_T']:g} s")
-        elif mode is FlightMode.TAKEOFF and self._takeoff_target is not None:
-            if abs(state[2] - self._takeoff_target[2]) < TAKEOFF_DONE_TOLERANCE_M and abs(state[5]) < 0.3:
-                self.notify(6, "takeoff complete")
-                self._enter(FlightMode.HOLD, state)
+        elif mode is FlightMode.TAKEOFF and self._takeoff_reached(state):
+            self.notify(6, "takeoff complete")
+            self._enter(FlightMode.HOLD, state)
+
+    def _takeoff_reached(self, state: Sequence[float]) -> bool:
+        target = self._takeoff_target
+        return (
+            target is not None
+            and abs(state[2] - target[2]) < TAKEOFF_DONE_TOLERANCE_M
+            and abs(state[5]) < 0.3
+        )
 
     def _gcs_lost(self, now_s: float, wall_s: float) -> bool:
         timeout = self.params["COM_DL_LOSS_T"]
@@ -275,7 +288,8 @@ class Commander:
         if mode is FlightMode.HOLD:
             ref.hold(state)
         elif mode is FlightMode.TAKEOFF:
-            height = getattr(self, "_takeoff_altitude", None) or self.params["MIS_TAKEOFF_ALT"]
+            height = self._takeoff_height_m or self.params["MIS_TAKEOFF_ALT"]
+            self._takeoff_height_m = None
             self._takeoff_target = (state[0], state[1], state[2] + height)
             self.landed_state = LandedState.TAKEOFF
             ref.hold(state)
@@ -310,4 +324,3 @@ class Commander:
         else:
             q = target.q if target.q is not None else ref.current.q_d
             ref.set_attitude_with_rates(q, target.omega_flu_radps)
-

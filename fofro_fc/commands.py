@@ -22,8 +22,10 @@ def cmd_paper(args: argparse.Namespace) -> int:
     print(f"Section VI reproduced over {result['duration_s']:.1f} s ({run.steps} steps of 1 ms)")
     print(f"  position error  RMS {pos['rms']:.3e} m    max {pos['max']:.3e} m")  # type: ignore[index]
     print(f"  attitude error  RMS {att['rms']:.3e} rad  max {att['max']:.3e} rad")  # type: ignore[index]
-    print(f"  nose elevation reached {result['max_nose_elevation_deg']:.1f}°, "
-          f"min rotor speed {result['rotor_speed_min']:.3g}")
+    print(
+        f"  nose elevation reached {result['max_nose_elevation_deg']:.1f}°, "
+        f"min rotor speed {result['rotor_speed_min']:.3g}"
+    )
     print(f"  wrote {args.out}/timeseries.csv, fig5-fig8 PNGs and summary.json")
     return EXIT_OK
 
@@ -42,8 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and write timeseries.csv, fig5-fig8 PNGs and summary.json into --out.",
     )
     p.add_argument("--out", default="paper-out", help="output directory (default: %(default)s)")
-    p.add_argument("--duration", type=positive_float, default=30.0,
-                   help="simulated seconds (default: %(default)s)")
+    p.add_argument(
+        "--duration", type=positive_float, default=30.0, help="simulated seconds (default: %(default)s)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_paper)
 
@@ -53,6 +56,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run the 30-s paper scenario and report steps per second and the "
         "real-time factor (best and median of --repeats runs). A figure, not a test.",
     )
-    p.add_argument("--repeats", type=positive_int, default=5,
-                   help="runs per row (default: %(default)s)")
+    p.add_argument("--repeats", type=positive_int, default=5, help="runs per row (default: %(default)s)")
     p.set_defaults(func=cmd_bench)

@@ -133,7 +133,9 @@ class AttitudeController:
         shortest_path: use the hemisphere q₀ₑ ≥ 0 so the vehicle never unwinds (ERRATA 15).
     """
 
-    def __init__(self, airframe: Airframe, gains: StsmcGains, dt_s: float, shortest_path: bool = True) -> None:
+    def __init__(
+        self, airframe: Airframe, gains: StsmcGains, dt_s: float, shortest_path: bool = True
+    ) -> None:
         self.j = airframe.inertia_kgm2
         self.gains = gains
         self.dt_s = dt_s

@@ -52,15 +52,20 @@ def cmd_fc(args: argparse.Namespace) -> int:
     try:
         fc = Onboard(airframe, params, config)
     except OSError as exc:
-        raise CliError(f"cannot open UDP port {args.gcs_bind[0]}:{args.gcs_bind[1]}: {exc.strerror}") from None
+        raise CliError(
+            f"cannot open UDP port {args.gcs_bind[0]}:{args.gcs_bind[1]}: {exc.strerror}"
+        ) from None
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
     if not args.quiet:
         host, port = fc.gcs.address
         outs = ", ".join(f"{h}:{p}" for h, p in config.gcs_outputs)
-        print(f"fofro fc: GCS link {host}:{port} → {outs}; simulator {args.sim[0]}:{args.sim[1]}",
-              file=sys.stderr, flush=True)
+        print(
+            f"fofro fc: GCS link {host}:{port} → {outs}; simulator {args.sim[0]}:{args.sim[1]}",
+            file=sys.stderr,
+            flush=True,
+        )
     fc.check_gain_conditions()
     try:
         fc.run(lambda: bool(stop))
@@ -68,9 +73,12 @@ def cmd_fc(args: argparse.Namespace) -> int:
         fc.close()
     if not args.quiet:
         c = fc.counters
-        print(f"fofro fc: stopped after {fc.steps} control steps, {fc.now_s:.3f} s vehicle time; "
-              f"refused {c['refused']}, ignored {c['ignored']}, malformed "
-              f"{fc.gcs.counters.malformed + fc.sim.counters.malformed}", file=sys.stderr)
+        print(
+            f"fofro fc: stopped after {fc.steps} control steps, {fc.now_s:.3f} s vehicle time; "
+            f"refused {c['refused']}, ignored {c['ignored']}, malformed "
+            f"{fc.gcs.counters.malformed + fc.sim.counters.malformed}",
+            file=sys.stderr,
+        )
     return EXIT_OK
 
 
@@ -82,16 +90,32 @@ def register(sub: argparse._SubParsersAction) -> None:
         "GCS link on --gcs-bind, telemetry to every --gcs-out and to every peer that "
         "talks to it. Stops cleanly on SIGINT/SIGTERM.",
     )
-    p.add_argument("--sim", type=_address, default=("127.0.0.1", 4560),
-                   help="simulator address HOST:PORT (default: 127.0.0.1:4560)")
-    p.add_argument("--gcs-bind", type=_address, default=("127.0.0.1", 14580),
-                   help="local GCS-link address (default: 127.0.0.1:14580)")
-    p.add_argument("--gcs-out", type=_address, action="append", metavar="HOST:PORT",
-                   help="ground-station address to send to; repeatable "
-                   "(default: 127.0.0.1:14550 and 127.0.0.1:14540)")
+    p.add_argument(
+        "--sim",
+        type=_address,
+        default=("127.0.0.1", 4560),
+        help="simulator address HOST:PORT (default: 127.0.0.1:4560)",
+    )
+    p.add_argument(
+        "--gcs-bind",
+        type=_address,
+        default=("127.0.0.1", 14580),
+        help="local GCS-link address (default: 127.0.0.1:14580)",
+    )
+    p.add_argument(
+        "--gcs-out",
+        type=_address,
+        action="append",
+        metavar="HOST:PORT",
+        help="ground-station address to send to; repeatable (default: 127.0.0.1:14550 and 127.0.0.1:14540)",
+    )
     p.add_argument("--airframe", help="airframe TOML file (default: the paper's)")
     p.add_argument("--params", help="parameter file to load at start (NAME VALUE lines, or QGC format)")
-    p.add_argument("--origin", type=_origin, default=(47.397742, 8.545594, 488.0),
-                   help="geodetic origin LAT,LON,ALT of the local frame (default: %(default)s)")
+    p.add_argument(
+        "--origin",
+        type=_origin,
+        default=(47.397742, 8.545594, 488.0),
+        help="geodetic origin LAT,LON,ALT of the local frame (default: %(default)s)",
+    )
     p.add_argument("--quiet", action="store_true", help="no start/stop lines on stderr")
     p.set_defaults(func=cmd_fc)

@@ -14,6 +14,7 @@ import select
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -56,10 +57,8 @@ class OnboardConfig:
 
 
 def _gains(params: Mapping[str, float] | Parameters, prefix: str) -> StsmcGains:
-    if prefix == "ATT":
-        sliding = (params["ATT_C"],) * 3
-    else:
-        sliding = tuple(params[f"POS_C_{a}"] for a in "XYZ")
+    # The paper's attitude sliding gain c is one scalar (45); position has diag(C) (56).
+    sliding = (params["ATT_C"],) * 3 if prefix == "ATT" else tuple(params[f"POS_C_{a}"] for a in "XYZ")
     return StsmcGains(
         sliding,  # type: ignore[arg-type]
         tuple(params[f"{prefix}_K1_{a}"] for a in "XYZ"),  # type: ignore[arg-type]
@@ -71,8 +70,13 @@ def _gains(params: Mapping[str, float] | Parameters, prefix: str) -> StsmcGains:
 class Onboard:
     """The flight controller: links, commander, reference, control, telemetry."""
 
-    def __init__(self, airframe: Airframe, params: Parameters, config: OnboardConfig,
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        airframe: Airframe,
+        params: Parameters,
+        config: OnboardConfig,
+        wall_clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.airframe = airframe
         self.params = params
         self.config = config
@@ -139,7 +143,7 @@ class Onboard:
     def _guarded(self, handler: Callable[..., None], *args: object) -> None:
         try:
             handler(*args)
-        except Exception as exc:  # noqa: BLE001 - the loop must survive any input
+        except Exception as exc:
             self._refusal(f"input dropped: {type(exc).__name__}: {exc}")
 
     def _wall_tasks(self) -> None:
@@ -168,7 +172,9 @@ class Onboard:
         )  # fmt: skip
         if not math.isfinite(sum(state)) or not 0.99 < sum(v * v for v in state[6:10]) < 1.01:
             self.counters["refused"] += 1
-            self.statustext(M.MAV_SEVERITY_ERROR, "simulator state refused: not finite or not a unit quaternion")
+            self.statustext(
+                M.MAV_SEVERITY_ERROR, "simulator state refused: not finite or not a unit quaternion"
+            )
             return
         if self.state_time_us is not None and msg.time_usec < self.state_time_us:
             self.counters["ignored"] += 1
@@ -200,7 +206,8 @@ class Onboard:
         scale = 1.0 / self.airframe.rotor_speed_max
         self.sim.send(
             M.MAVLink_hil_actuator_controls_message(
-                time_us, [w * scale for w in speeds] + [0.0] * 4,
+                time_us,
+                [w * scale for w in speeds] + [0.0] * 4,
                 M.MAV_MODE_FLAG_SAFETY_ARMED if commander.armed else 0,
                 M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
             ),
@@ -302,7 +309,9 @@ class Onboard:
         if result != M.MAV_RESULT_ACCEPTED and text:
             self._refusal(text)
         self.gcs.send(
-            M.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+            M.MAVLink_command_ack_message(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
             addr,
         )
 
@@ -357,7 +366,11 @@ class Onboard:
 
     def _param_value(self, name: str, addr: Address | None) -> None:
         msg = M.MAVLink_param_value_message(
-            name.encode(), self.params[name], M.MAV_PARAM_TYPE_REAL32, len(self.params), self.params.index(name)
+            name.encode(),
+            self.params[name],
+            M.MAV_PARAM_TYPE_REAL32,
+            len(self.params),
+            self.params.index(name),
         )
         if addr is None:
             self._broadcast(msg)
@@ -438,7 +451,7 @@ class Onboard:
         self.sim.close()
         self.gcs.close()
 
-    _GCS_HANDLERS: dict[int, Callable[[Onboard, mavlink.MAVLink_message, Address], None]] = {
+    _GCS_HANDLERS: ClassVar[dict[int, Callable[[Onboard, mavlink.MAVLink_message, Address], None]]] = {
         M.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
         M.MAVLINK_MSG_ID_COMMAND_INT: _on_command,
         M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_position_target,

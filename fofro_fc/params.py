@@ -48,13 +48,37 @@ def _gain_specs() -> list[ParamSpec]:
     specs = [ParamSpec("ATT_C", att.sliding[0], 1e-3, 1e3, "1/s", "attitude sliding gain c of (45)")]
     for prefix, gains, eq in (("ATT", att, "(48)"), ("POS", pos, "(59)")):
         for i, axis in enumerate("XYZ"):
-            specs.append(ParamSpec(f"{prefix}_K1_{axis}", gains.k1[i], 0.0, 1e4, "-",
-                                   f"super-twisting gain k1 {eq}, {axis} axis"))
-            specs.append(ParamSpec(f"{prefix}_K2_{axis}", gains.k2[i], 0.0, 1e5, "-",
-                                   f"super-twisting gain k2 {eq}, {axis} axis"))
+            specs.append(
+                ParamSpec(
+                    f"{prefix}_K1_{axis}",
+                    gains.k1[i],
+                    0.0,
+                    1e4,
+                    "-",
+                    f"super-twisting gain k1 {eq}, {axis} axis",
+                )
+            )
+            specs.append(
+                ParamSpec(
+                    f"{prefix}_K2_{axis}",
+                    gains.k2[i],
+                    0.0,
+                    1e5,
+                    "-",
+                    f"super-twisting gain k2 {eq}, {axis} axis",
+                )
+            )
     for i, axis in enumerate("XYZ"):
-        specs.append(ParamSpec(f"POS_C_{axis}", pos.sliding[i], 1e-3, 1e3, "1/s",
-                               f"position sliding gain diag(C) of (56), {axis} axis (ENU)"))
+        specs.append(
+            ParamSpec(
+                f"POS_C_{axis}",
+                pos.sliding[i],
+                1e-3,
+                1e3,
+                "1/s",
+                f"position sliding gain diag(C) of (56), {axis} axis (ENU)",
+            )
+        )
     return specs
 
 
@@ -68,7 +92,9 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("COM_SIM_LOSS_T", 0.5, 0.05, 60.0, "s", "simulator link loss (wall time) → outputs zero"),
     ParamSpec("MIS_TAKEOFF_ALT", 2.5, 0.2, 1000.0, "m", "TAKEOFF climbs this far above the start"),
     ParamSpec("MPC_LAND_SPEED", 0.7, 0.05, 5.0, "m/s", "LAND descent speed"),
-    ParamSpec("TGT_MAX_DIST", 10000.0, 1.0, 1e6, "m", "targets farther than this from the origin are refused"),
+    ParamSpec(
+        "TGT_MAX_DIST", 10000.0, 1.0, 1e6, "m", "targets farther than this from the origin are refused"
+    ),
     ParamSpec("TGT_MAX_VEL", 50.0, 0.1, 500.0, "m/s", "velocity targets above this are refused"),
     ParamSpec("TGT_MAX_ACC", 50.0, 0.1, 500.0, "m/s^2", "acceleration targets above this are refused"),
     ParamSpec("TGT_MAX_RATE", 20.0, 0.1, 100.0, "rad/s", "body-rate targets above this are refused"),

@@ -88,7 +88,9 @@ class Prefilter:
         self.reset(initial)
 
     def reset(
-        self, initial: Sequence[float], rate: Sequence[float] | None = None,
+        self,
+        initial: Sequence[float],
+        rate: Sequence[float] | None = None,
         acceleration: Sequence[float] | None = None,
     ) -> None:
         """Restart every channel at ``initial`` with the given first and second derivatives
@@ -148,10 +150,8 @@ def attitude_from_euler123(
     )  # (69)
     # (67) Ṫ times the rates, plus T times the accelerations (70)
     omega_dot = (
-        (-dpsi * ct * sp - dtheta * cp * st) * dphi + dpsi * cp * dtheta
-        + cp * ct * ddphi + sp * ddtheta,
-        (dtheta * sp * st - dpsi * cp * ct) * dphi - dpsi * sp * dtheta
-        - ct * sp * ddphi + cp * ddtheta,
+        (-dpsi * ct * sp - dtheta * cp * st) * dphi + dpsi * cp * dtheta + cp * ct * ddphi + sp * ddtheta,
+        (dtheta * sp * st - dpsi * cp * ct) * dphi - dpsi * sp * dtheta - ct * sp * ddphi + cp * ddtheta,
         dtheta * ct * dphi + st * ddphi + ddpsi,
     )
     return q_d, omega, omega_dot
@@ -164,7 +164,11 @@ class EulerReferenceGenerator:
     """
 
     def __init__(
-        self, initial_pos_enu_m: Vec3, initial_euler_rad: Vec3, order: int, cutoff_hz: float,
+        self,
+        initial_pos_enu_m: Vec3,
+        initial_euler_rad: Vec3,
+        order: int,
+        cutoff_hz: float,
         dt_s: float,
     ) -> None:
         self.prefilter = Prefilter((*initial_pos_enu_m, *initial_euler_rad), order, cutoff_hz, dt_s)

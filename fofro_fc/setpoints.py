@@ -93,7 +93,9 @@ def _bounded(name: str, v: Vec3, limit: float, unit: str) -> Vec3:
 
 def level_attitude_with_yaw(yaw_ned_rad: float) -> Quat:
     """Level attitude with heading ``yaw_ned_rad`` (clockwise from north), body → ENU."""
-    return frames.quat_ned_frd_to_enu_flu((math.cos(0.5 * yaw_ned_rad), 0.0, 0.0, math.sin(0.5 * yaw_ned_rad)))
+    return frames.quat_ned_frd_to_enu_flu(
+        (math.cos(0.5 * yaw_ned_rad), 0.0, 0.0, math.sin(0.5 * yaw_ned_rad))
+    )
 
 
 def position_target(msg: object, state: Sequence[float], limits: Limits) -> PositionTarget:

@@ -47,9 +47,15 @@ class Stack:
     """
 
     def __init__(
-        self, speed: str = "1", scenario: str | None = None, sim_port: int | None = None,
-        gcs_bind_port: int | None = None, gcs_outputs: Sequence[str] = ("127.0.0.1:14550", "127.0.0.1:14540"),
-        log_dir: str | None = None, extra_sim_args: Sequence[str] = (), extra_fc_args: Sequence[str] = (),
+        self,
+        speed: str = "1",
+        scenario: str | None = None,
+        sim_port: int | None = None,
+        gcs_bind_port: int | None = None,
+        gcs_outputs: Sequence[str] = ("127.0.0.1:14550", "127.0.0.1:14540"),
+        log_dir: str | None = None,
+        extra_sim_args: Sequence[str] = (),
+        extra_fc_args: Sequence[str] = (),
         quiet: bool = True,
     ) -> None:
         self.sim_port = sim_port or free_udp_port()
@@ -57,8 +63,14 @@ class Stack:
         sim_cmd = _fofro("sim", "--port", str(self.sim_port), "--speed", speed, *extra_sim_args)
         if scenario:
             sim_cmd += ["--scenario", scenario]
-        fc_cmd = _fofro("fc", "--sim", f"127.0.0.1:{self.sim_port}", "--gcs-bind",
-                        f"127.0.0.1:{self.gcs_bind_port}", *extra_fc_args)
+        fc_cmd = _fofro(
+            "fc",
+            "--sim",
+            f"127.0.0.1:{self.sim_port}",
+            "--gcs-bind",
+            f"127.0.0.1:{self.gcs_bind_port}",
+            *extra_fc_args,
+        )
         for out in gcs_outputs:
             fc_cmd += ["--gcs-out", out]
         if log_dir:
@@ -117,14 +129,22 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     if args.log_dir:
         Path(args.log_dir).mkdir(parents=True, exist_ok=True)
     stack = Stack(
-        speed=speed, scenario="paper" if args.mission == "paper" else args.scenario,
-        sim_port=args.sim_port, gcs_bind_port=args.gcs_bind_port, gcs_outputs=outputs,
-        log_dir=args.log_dir, quiet=not args.verbose,
+        speed=speed,
+        scenario="paper" if args.mission == "paper" else args.scenario,
+        sim_port=args.sim_port,
+        gcs_bind_port=args.gcs_bind_port,
+        gcs_outputs=outputs,
+        log_dir=args.log_dir,
+        quiet=not args.verbose,
     )
     interrupted = []
     signal.signal(signal.SIGTERM, lambda *_: interrupted.append(True))
-    print(f"fofro sitl: sim on 127.0.0.1:{stack.sim_port}, FC GCS link 127.0.0.1:{stack.gcs_bind_port}, "
-          f"telemetry to {', '.join(outputs)}; speed {speed}", file=sys.stderr, flush=True)
+    print(
+        f"fofro sitl: sim on 127.0.0.1:{stack.sim_port}, FC GCS link 127.0.0.1:{stack.gcs_bind_port}, "
+        f"telemetry to {', '.join(outputs)}; speed {speed}",
+        file=sys.stderr,
+        flush=True,
+    )
     stack.start()
     status = EXIT_OK
     try:
@@ -166,8 +186,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Start `fofro sim` and `fofro fc`, optionally fly a mission over MAVLink, "
         "and stop both by PID on exit (SIGINT/SIGTERM). Exit code 1 if a part failed.",
     )
-    p.add_argument("--speed", default="1",
-                   help="real-time factor N, or 'max' for lockstep as fast as possible (default: 1)")
+    p.add_argument(
+        "--speed",
+        default="1",
+        help="real-time factor N, or 'max' for lockstep as fast as possible (default: 1)",
+    )
     p.add_argument("--mission", choices=("paper",), help="fly a mission, print its summary, then stop")
     p.add_argument("--duration", type=float, default=30.0, help="mission duration in vehicle seconds")
     p.add_argument("--rate", type=float, default=50.0, help="mission target rate in vehicle Hz")
@@ -175,8 +198,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", choices=("paper",), help="simulator scenario without a mission")
     p.add_argument("--sim-port", type=int, default=4560, help="simulator port (default: 4560)")
     p.add_argument("--gcs-bind-port", type=int, default=14580, help="FC GCS-link port (default: 14580)")
-    p.add_argument("--gcs-out", action="append", metavar="HOST:PORT",
-                   help="ground-station address for the FC; repeatable (default: 127.0.0.1:14550, :14540)")
+    p.add_argument(
+        "--gcs-out",
+        action="append",
+        metavar="HOST:PORT",
+        help="ground-station address for the FC; repeatable (default: 127.0.0.1:14550, :14540)",
+    )
     p.add_argument("--log-dir", help="directory for the FC's flight log")
     p.add_argument("--verbose", action="store_true", help="let sim and FC print their own start/stop lines")
     p.set_defaults(func=cmd_sitl)

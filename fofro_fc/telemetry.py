@@ -64,7 +64,9 @@ class VehicleSnapshot:
 class Telemetry:
     """Builds telemetry messages and decides when each is due (vehicle time)."""
 
-    def __init__(self, commander: Commander, origin: tuple[float, float, float], prearm_ok: Callable[[], bool]) -> None:
+    def __init__(
+        self, commander: Commander, origin: tuple[float, float, float], prearm_ok: Callable[[], bool]
+    ) -> None:
         self.commander = commander
         self.origin = origin
         self.prearm_ok = prearm_ok
@@ -104,9 +106,13 @@ class Telemetry:
 
     def build(self, msg_id: int, snap: VehicleSnapshot) -> object | None:
         """One message now (REQUEST_MESSAGE), or None if the vehicle cannot say it yet."""
-        if snap.state is None and msg_id not in (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                                 M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_HOME_POSITION,
-                                                 M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
+        if snap.state is None and msg_id not in (
+            M.MAVLINK_MSG_ID_HEARTBEAT,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            M.MAVLINK_MSG_ID_SYS_STATUS,
+            M.MAVLINK_MSG_ID_HOME_POSITION,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        ):
             return None
         return self._builders[msg_id](snap)
 
@@ -141,7 +147,9 @@ class Telemetry:
 
     def sys_status(self, snap: VehicleSnapshot) -> object:
         sensors = M.MAV_SYS_STATUS_PREARM_CHECK | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | (M.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0)
+        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | (
+            M.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0
+        )
         errors = snap.counters
         return M.MAVLink_sys_status_message(
             sensors, sensors, health, 0, 0xFFFF, -1, -1, 0,
@@ -150,13 +158,24 @@ class Telemetry:
         )  # fmt: skip
 
     def extended_sys_state(self, snap: VehicleSnapshot) -> object:
-        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self.commander.landed_state.value)
+        return M.MAVLink_extended_sys_state_message(
+            M.MAV_VTOL_STATE_UNDEFINED, self.commander.landed_state.value
+        )
 
     def home_position(self, snap: VehicleSnapshot) -> object:
         lat, lon, alt = self.origin
         return M.MAVLink_home_position_message(
-            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-            0.0, 0.0, 0.0, snap.time_us,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            snap.time_us,
         )
 
     def autopilot_version(self, snap: VehicleSnapshot) -> object:
@@ -171,7 +190,12 @@ class Telemetry:
     def attitude_quaternion(self, snap: VehicleSnapshot) -> object:
         o = self._odometry(snap)
         return M.MAVLink_attitude_quaternion_message(
-            snap.time_us // 1000, *o["q"], o["rollspeed"], o["pitchspeed"], o["yawspeed"], [0.0] * 4  # type: ignore[misc]
+            snap.time_us // 1000,
+            *o["q"],
+            o["rollspeed"],
+            o["pitchspeed"],
+            o["yawspeed"],
+            [0.0] * 4,  # type: ignore[misc]
         )
 
     def attitude(self, snap: VehicleSnapshot) -> object:
@@ -218,8 +242,14 @@ class Telemetry:
         a = frames.enu_to_ned(ref.acc_enu_mps2)
         yaw = to_euler321(frames.quat_enu_flu_to_ned_frd(ref.q_d))[2]
         return M.MAVLink_position_target_local_ned_message(
-            snap.time_us // 1000, M.MAV_FRAME_LOCAL_NED, M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-            *p, *v, *a, yaw, 0.0,
+            snap.time_us // 1000,
+            M.MAV_FRAME_LOCAL_NED,
+            M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+            *p,
+            *v,
+            *a,
+            yaw,
+            0.0,
         )
 
     def actuator_output_status(self, snap: VehicleSnapshot) -> object:

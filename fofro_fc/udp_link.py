@@ -101,7 +101,7 @@ class UdpMavlink:
         for frame in frames:
             try:
                 msg = self.mav.decode(bytearray(frame))
-            except Exception:  # noqa: BLE001 - pymavlink raises several types on bad frames
+            except Exception:
                 self.counters.malformed += 1
                 continue
             if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:

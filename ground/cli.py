@@ -109,7 +109,7 @@ def _run(action: Callable[[GroundClient, argparse.Namespace], None]
                 except ValueError as exc:
                     raise CliError(str(exc)) from None
         except GroundError as exc:
-            print(f"fofro gcs {args.action}: {exc}", file=sys.stderr)
+            print(f"fofro gcs {args.action}: error: {exc}", file=sys.stderr)
             return EXIT_FAILED
         return EXIT_OK
     return handler
@@ -250,7 +250,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     gcs = sub.add_parser(
         "gcs", help="ground station: status, arm, modes, goto, attitude, parameters, missions",
         description="Talk to the vehicle over MAVLink as a ground station (system 255, "
-        "component 190). Exit 0 done, 1 refused/failed/timed out, 2 bad usage or input.")
+        "component 190). Exit 0 done, 1 refused/failed/timed out, 2 bad usage or input. "
+        "A negative number in exponent form reads as an option: put `--` before it.")
     actions = gcs.add_subparsers(dest="action", metavar="<action>", required=True)
 
     def add(name: str, action: Callable[[GroundClient, argparse.Namespace], None], help_text: str,
@@ -307,7 +308,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = param_actions.add_parser("set", help="set one parameter; exit 1 if the vehicle refuses",
                                  parents=[common])
     p.add_argument("name", metavar="NAME")
-    p.add_argument("value", type=param_value, metavar="VALUE")
+    p.add_argument("value", type=param_value, metavar="VALUE",
+                   help="sent in the type the vehicle reports (`-- -1e3` for negative exponents)")
     p.set_defaults(func=_run(_param_set))
     p = param_actions.add_parser("list", help="print all parameters", parents=[common])
     p.set_defaults(func=_run(_param_list))

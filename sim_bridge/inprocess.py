@@ -69,8 +69,11 @@ def run_paper_scenario(
     state = plant.state
     # Prefilter states start at the vehicle's initial state, at rest (ERRATA 13).
     reference = EulerReferenceGenerator(
-        (state[0], state[1], state[2]), (0.0, 0.0, 0.0), paper.PREFILTER_ORDER,
-        paper.PREFILTER_CUTOFF_HZ, dt,
+        (state[0], state[1], state[2]),
+        (0.0, 0.0, 0.0),
+        paper.PREFILTER_ORDER,
+        paper.PREFILTER_CUTOFF_HZ,
+        dt,
     )
     steps = round(duration_s / dt)
     rows: list[list[float]] = []
@@ -81,10 +84,20 @@ def run_paper_scenario(
         ref = reference.step(pos_cmd(t), euler_cmd(t))
         out = controller.update(state, ref)
         if k % record_every == 0:
-            rows.append([
-                t, state[0], state[1], state[2], *ref.pos_enu_m, *state[6:10], *ref.q_d,
-                *out.force_flu_n, *out.torque_flu_nm, *out.rotor_speeds,
-            ])
+            rows.append(
+                [
+                    t,
+                    state[0],
+                    state[1],
+                    state[2],
+                    *ref.pos_enu_m,
+                    *state[6:10],
+                    *ref.q_d,
+                    *out.force_flu_n,
+                    *out.torque_flu_nm,
+                    *out.rotor_speeds,
+                ]
+            )
             sliding.append((*controller.attitude.sliding, *controller.position.sliding))
             if progress is not None and k % 1000 == 0:
                 progress(t)

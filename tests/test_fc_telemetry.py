@@ -20,10 +20,12 @@ from fofro_fc.reference import Reference
 from fofro_fc.telemetry import DEFAULT_INTERVALS_US, Telemetry, VehicleSnapshot
 
 ORIGIN = (47.397742, 8.545594, 488.0)
+ZERO3 = (0.0, 0.0, 0.0)
 REST = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 FIFTY_HZ = [
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
 ]
 ONE_HZ = [M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
 
@@ -138,7 +140,9 @@ def test_heartbeat_fields_disarmed_and_armed():
     tel, snap, commander = make()
     hb = pack(tel.heartbeat(snap))
     assert hb.type == M.MAV_TYPE_DODECAROTOR == 29
-    assert hb.autopilot == M.MAV_AUTOPILOT_GENERIC == 8
+    # MAV_AUTOPILOT_GENERIC is 0 in common.xml (8 is MAV_AUTOPILOT_INVALID, which GCSes use
+    # for themselves and which QGroundControl does not treat as a vehicle).
+    assert hb.autopilot == M.MAV_AUTOPILOT_GENERIC == 0
     assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.custom_mode == FlightMode.HOLD.custom_mode
@@ -201,7 +205,7 @@ def test_global_position_east_and_down():
     g = pack(tel.global_position_int(snap))
     dlon = 1000.0 / (6371000.0 * math.cos(math.radians(ORIGIN[0])))
     assert g.lon / 1e7 == pytest.approx(ORIGIN[1] + math.degrees(dlon), abs=2e-7)
-    assert g.lat / 1e7 == pytest.approx(ORIGIN[0], abs=2e-7)  # second order only
+    assert g.lat / 1e7 == pytest.approx(ORIGIN[0], abs=2e-6)  # second order only (~8e-7°)
     assert g.relative_alt == -5000
 
 
@@ -234,7 +238,7 @@ def test_local_position_and_attitude_are_ned_frd():
 def test_targets_report_the_reference_in_ned():
     tel, snap, _ = make()
     q = normalized((0.9, 0.1, 0.2, -0.3))
-    snap.reference = Reference((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.0, 0.0, 1.0), q, (0.5, 0.6, 0.7), (0.0,) * 3)
+    snap.reference = Reference((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.0, 0.0, 1.0), q, (0.5, 0.6, 0.7), ZERO3)
     pt = pack(tel.position_target_local_ned(snap))
     assert pt.coordinate_frame == M.MAV_FRAME_LOCAL_NED
     assert (pt.x, pt.y, pt.z) == pytest.approx((2.0, 1.0, -3.0))
