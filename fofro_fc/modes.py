@@ -31,7 +31,7 @@ class FlightMode(Enum):
     def from_main_sub(cls, main: int, sub: int) -> FlightMode:
         """Mode from DO_SET_MODE's param2/param3; raises ValueError naming the numbers."""
         for mode in cls:
-            if mode.value == (main, sub) or (main == 6 and mode is cls.OFFBOARD):
+            if mode.value == (main, sub):
                 return mode
         raise ValueError(f"unknown mode: main mode {main}, sub mode {sub}")
 

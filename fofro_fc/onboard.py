@@ -95,6 +95,7 @@ class Onboard:
         self.snapshot = VehicleSnapshot(counters={"malformed": 0, "refused": 0, "ignored": 0})
         self.state: list[float] | None = None
         self.state_time_us: int | None = None
+        self._last_actuator_frame: bytes | None = None
         self.steps = 0
         self._last_state_wall = -math.inf
         self._last_hello_wall = -math.inf
@@ -176,6 +177,12 @@ class Onboard:
                 M.MAV_SEVERITY_ERROR, "simulator state refused: not finite or not a unit quaternion"
             )
             return
+        if msg.time_usec == self.state_time_us and self._last_actuator_frame is not None:
+            # The simulator resent a state whose answer it missed: answer again, but do not
+            # step again, or the integrals and the prefilter would advance twice for one dt.
+            self.counters["repeated_states"] = self.counters.get("repeated_states", 0) + 1
+            self.sim.send_bytes(self._last_actuator_frame, self.config.sim_address)
+            return
         if self.state_time_us is not None and msg.time_usec < self.state_time_us:
             self.counters["ignored"] += 1
             return
@@ -204,7 +211,7 @@ class Onboard:
             self.controller.reset()
             ref, out, speeds = self.reference.current, None, (0.0,) * 12
         scale = 1.0 / self.airframe.rotor_speed_max
-        self.sim.send(
+        self._last_actuator_frame = self.sim.send(
             M.MAVLink_hil_actuator_controls_message(
                 time_us,
                 [w * scale for w in speeds] + [0.0] * 4,
@@ -216,6 +223,7 @@ class Onboard:
         self.steps += 1
         snap = self.snapshot
         snap.time_us, snap.state, snap.reference, snap.output = time_us, state, ref, out
+        self._sync_link_counters()
         for message in self.telemetry.due(snap):
             self._broadcast(message)
 
@@ -351,12 +359,16 @@ class Onboard:
             msg_id = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION if command != M.MAV_CMD_REQUEST_MESSAGE else int(p[0])
             if not self.telemetry.knows(msg_id):
                 return M.MAV_RESULT_DENIED, f"request refused: message id {msg_id} is not available"
+            self._sync_link_counters()
             message = self.telemetry.build(msg_id, self.snapshot)
             if message is None:
                 return M.MAV_RESULT_TEMPORARILY_REJECTED, f"request refused: no data yet for message {msg_id}"
             self.gcs.send(message, addr)
             return M.MAV_RESULT_ACCEPTED, ""
         return M.MAV_RESULT_UNSUPPORTED, f"command {command} is not supported"
+
+    def _sync_link_counters(self) -> None:
+        self.counters["malformed"] = self.gcs.counters.malformed + self.sim.counters.malformed
 
     def _mode(self, mode: FlightMode, now: float, wall: float) -> tuple[int, str]:
         outcome, text = self.commander.set_mode(mode, now, wall, self.state)

@@ -178,8 +178,11 @@ class Parameters:
                 raise ParamError(f"{path}:{number}: expected 'NAME VALUE', got {raw.strip()!r}")
             try:
                 value = float(value_text)
+            except ValueError:
+                raise ParamError(f"{path}:{number}: {name}: value {value_text!r} is not a number") from None
+            try:
                 self.spec(name).check(value)
-            except (ValueError, ParamError) as exc:
+            except ParamError as exc:
                 raise ParamError(f"{path}:{number}: {exc}") from None
             updates.append((name, value))
         for name, value in updates:

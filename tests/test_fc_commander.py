@@ -425,15 +425,16 @@ def test_landed_state_in_air_after_takeoff_complete():
     assert r.c.disarm(False)[0] is Outcome.DENIED
 
 
-@pytest.mark.xfail(strict=True, reason="commander: a TAKEOFF entered by DO_SET_MODE reuses the altitude of "
-                   "an earlier NAV_TAKEOFF (stale self._takeoff_altitude) instead of MIS_TAKEOFF_ALT")
 def test_takeoff_mode_uses_mis_takeoff_alt_after_an_explicit_takeoff():
     r = Rig()
     r.c.arm(0.0, state())
     r.c.takeoff(7.0, state())
     r.c.set_mode(FlightMode.HOLD, 0.0, 0.0, state())
     r.c.set_mode(FlightMode.TAKEOFF, 0.0, 0.0, state())
-    assert r.c._takeoff_target[2] == pytest.approx(r.params["MIS_TAKEOFF_ALT"])
+    # Regression: an earlier NAV_TAKEOFF's altitude must not stick to later TAKEOFF modes.
+    _, s = r.fly(6.0, 0.0, state())
+    assert r.c.mode is FlightMode.HOLD
+    assert s[2] == pytest.approx(r.params["MIS_TAKEOFF_ALT"], abs=0.2)
 
 
 def test_notify_texts_for_events():

@@ -170,8 +170,6 @@ def test_bad_line_refused_with_file_and_line_all_or_nothing(tmp_path, bad_line, 
     assert p.as_dict() == before  # nothing applied, not even line 1
 
 
-@pytest.mark.xfail(strict=True, reason="params.py load_file: a non-numeric value's error names the value but "
-                   "not the parameter (the docstring promises file, line and parameter)")
 def test_non_numeric_value_in_file_names_the_parameter(tmp_path):
     f = tmp_path / "p.parm"
     f.write_text("COM_OF_LOSS_T abc\n")
