@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 import select
+import struct
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -22,15 +24,21 @@ from fofro_fc import frames
 from fofro_fc.airframe import Airframe
 from fofro_fc.allocation import AllocationError
 from fofro_fc.commander import Commander, Outcome
-from fofro_fc.control import GainError, PoseController, StsmcGains, disturbance_bounds
+from fofro_fc.control import ControlOutput, GainError, PoseController, StsmcGains, disturbance_bounds
 from fofro_fc.modes import FlightMode
 from fofro_fc.params import ParamError, Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
+from fofro_fc.reference import Reference
 from fofro_fc.setpoints import Limits, TargetError, attitude_target, position_target
 from fofro_fc.telemetry import Telemetry, VehicleSnapshot
 from fofro_fc.udp_link import Address, UdpMavlink
+from logs.recorder import Recorder, run_metadata
+from logs.records import BROADCAST, STEP_RECORD, Kind, encode_json, pack_address
 
 M = mavlink
+_DOUBLE = struct.Struct("<d")
+_BROADCAST_ADDRESS = pack_address(BROADCAST)
+_ZERO3 = (0.0, 0.0, 0.0)
 SYSTEM_ID = 1
 COMPONENT_ID = M.MAV_COMP_ID_AUTOPILOT1
 DT_S = 0.001
@@ -76,13 +84,22 @@ class Onboard:
         params: Parameters,
         config: OnboardConfig,
         wall_clock: Callable[[], float] = time.monotonic,
+        recorder: Recorder | None = None,
+        links: tuple[UdpMavlink, UdpMavlink] | None = None,
     ) -> None:
+        """``recorder`` receives every input and output (the onboard logger, or a replay's
+        capture); ``links`` (simulator, GCS) replace the UDP sockets, for replay."""
         self.airframe = airframe
         self.params = params
         self.config = config
-        self.wall = wall_clock
-        self.sim = UdpMavlink(config.sim_bind, SYSTEM_ID, COMPONENT_ID)
-        self.gcs = UdpMavlink(config.gcs_bind, SYSTEM_ID, COMPONENT_ID)
+        self._clock = wall_clock
+        self._wall_now = wall_clock()
+        self.recorder = recorder
+        if links is None:
+            self.sim = UdpMavlink(config.sim_bind, SYSTEM_ID, COMPONENT_ID)
+            self.gcs = UdpMavlink(config.gcs_bind, SYSTEM_ID, COMPONENT_ID)
+        else:
+            self.sim, self.gcs = links
         self.peers: dict[Address, None] = dict.fromkeys(config.gcs_outputs)
         rest = [0.0] * 13
         rest[6] = 1.0
@@ -104,7 +121,12 @@ class Onboard:
         self._refusal_window_wall = -math.inf
         self._refusal_texts = 0
         self._refusals_untold = 0
+        self._reported_mode = (self.commander.mode, self.commander.armed)
         params.on_change(self._on_param_change)
+        if recorder is not None:
+            recorder.record(
+                Kind.META, encode_json(run_metadata(airframe.to_dict(), params.as_dict(), sys.argv))
+            )
 
     # -- time ------------------------------------------------------------------------------
 
@@ -124,22 +146,46 @@ class Onboard:
         while not should_stop():
             self.poll(0.05)
 
+    def wall(self) -> float:
+        """Wall-clock time (s) of the inputs being handled: read once per loop pass and logged,
+        so that replay sees the same value."""
+        return self._wall_now
+
     def poll(self, timeout_s: float) -> None:
         readable, _, _ = select.select([self.gcs, self.sim], [], [], timeout_s)
+        rec = self.recorder
+        if readable:
+            self._wall_now = self._clock()
+            if rec is not None:
+                rec.record(Kind.WALL, _DOUBLE.pack(self._wall_now))
         # GCS first: whatever it sent before this state takes effect at this step.
         if self.gcs in readable:
-            for msg, addr, _ in self.gcs.receive(GCS_DATAGRAMS_PER_POLL):
-                self._guarded(self._on_gcs_message, msg, addr)
+            for data, addr in self.gcs.receive_datagrams(GCS_DATAGRAMS_PER_POLL):
+                self.handle_gcs_datagram(data, addr)
         if self.sim in readable:
-            latest = None
-            for msg, _, _ in self.sim.receive(max_datagrams=1):
-                if msg.get_msgId() == M.MAVLINK_MSG_ID_ODOMETRY:
-                    if latest is not None:
-                        self.counters["skipped_states"] = self.counters.get("skipped_states", 0) + 1
-                    latest = msg
-            if latest is not None:
-                self._guarded(self._on_state, latest)
-        self._wall_tasks()
+            for data, _ in self.sim.receive_datagrams(1):
+                self.handle_sim_datagram(data)
+        self.wall_tasks()
+        if rec is not None:
+            rec.maybe_flush()
+
+    def handle_gcs_datagram(self, data: bytes, addr: Address) -> None:
+        """One datagram from a ground station (live, or from a log in replay)."""
+        if self.recorder is not None:
+            self.recorder.record(Kind.GCS_IN, pack_address(addr) + data)
+        for msg in self.gcs.parse(data):
+            self._guarded(self._on_gcs_message, msg, addr)
+
+    def handle_sim_datagram(self, data: bytes) -> None:
+        """One datagram from the simulator: its newest ODOMETRY runs a control step."""
+        if self.recorder is not None:
+            self.recorder.record(Kind.SIM_IN, data)
+        latest = None
+        for msg in self.sim.parse(data):
+            if msg.get_msgId() == M.MAVLINK_MSG_ID_ODOMETRY:
+                latest = msg
+        if latest is not None:
+            self._guarded(self._on_state, latest)
 
     def _guarded(self, handler: Callable[..., None], *args: object) -> None:
         try:
@@ -147,22 +193,37 @@ class Onboard:
         except Exception as exc:
             self._refusal(f"input dropped: {type(exc).__name__}: {exc}")
 
-    def _wall_tasks(self) -> None:
-        wall = self.wall()
-        if self.state is None or wall - self._last_state_wall > self.params["COM_SIM_LOSS_T"]:
-            if wall - self._last_hello_wall >= SIM_HELLO_PERIOD_S:
-                # Until the simulator answers (or after it went quiet) say hello so it learns
-                # our address, and keep ground stations informed in wall time.
-                self._last_hello_wall = wall
-                self.sim.send(self.telemetry.heartbeat(self.snapshot), self.config.sim_address)
-                self._broadcast(self.telemetry.heartbeat(self.snapshot))
-            if self.state is not None and not self._sim_lost_reported:
-                self._sim_lost_reported = True
-                self.commander.failsafe = "simulator link lost"
-                if self.commander.armed:
-                    self.commander.disarm(force=True, reason="simulator link lost: outputs zero, disarmed")
-                else:
-                    self.statustext(M.MAV_SEVERITY_CRITICAL, "simulator link lost")
+    def wall_tasks(self, wall: float | None = None) -> None:
+        """Housekeeping in wall time: hello to a silent simulator, simulator-link loss.
+
+        Only a pass that acts is logged, as a TICK with its wall time; replay runs exactly
+        those passes, at those times.
+        """
+        if wall is None:
+            wall = self._clock()
+        if self.state is not None and wall - self._last_state_wall <= self.params["COM_SIM_LOSS_T"]:
+            return
+        hello = wall - self._last_hello_wall >= SIM_HELLO_PERIOD_S
+        lost = self.state is not None and not self._sim_lost_reported
+        if not (hello or lost):
+            return
+        self._wall_now = wall
+        if self.recorder is not None:
+            self.recorder.record(Kind.TICK, _DOUBLE.pack(wall))
+        if hello:
+            # Until the simulator answers (or after it went quiet) say hello so it learns our
+            # address, and keep ground stations informed in wall time.
+            self._last_hello_wall = wall
+            self._send_sim(self.telemetry.heartbeat(self.snapshot))
+            self._broadcast(self.telemetry.heartbeat(self.snapshot))
+        if lost:
+            self._sim_lost_reported = True
+            self.commander.failsafe = "simulator link lost"
+            if self.commander.armed:
+                self.commander.disarm(force=True, reason="simulator link lost: outputs zero, disarmed")
+            else:
+                self.statustext(M.MAV_SEVERITY_CRITICAL, "simulator link lost")
+            self._note_mode()
 
     # -- the control step ------------------------------------------------------------------
 
@@ -181,7 +242,7 @@ class Onboard:
             # The simulator resent a state whose answer it missed: answer again, but do not
             # step again, or the integrals and the prefilter would advance twice for one dt.
             self.counters["repeated_states"] = self.counters.get("repeated_states", 0) + 1
-            self.sim.send_bytes(self._last_actuator_frame, self.config.sim_address)
+            self._send_sim_frame(self._last_actuator_frame)
             return
         if self.state_time_us is not None and msg.time_usec < self.state_time_us:
             self.counters["ignored"] += 1
@@ -192,6 +253,8 @@ class Onboard:
             self.commander.failsafe = None
             self.statustext(M.MAV_SEVERITY_NOTICE, "simulator link restored")
         self.state, self.state_time_us = state, msg.time_usec
+        if self.recorder is not None:
+            self.recorder.time_us = msg.time_usec
         self._control_step(msg.time_usec, state)
 
     def _control_step(self, time_us: int, state: list[float]) -> None:
@@ -211,34 +274,82 @@ class Onboard:
             self.controller.reset()
             ref, out, speeds = self.reference.current, None, (0.0,) * 12
         scale = 1.0 / self.airframe.rotor_speed_max
-        self._last_actuator_frame = self.sim.send(
+        self._last_actuator_frame = self._send_sim(
             M.MAVLink_hil_actuator_controls_message(
                 time_us,
                 [w * scale for w in speeds] + [0.0] * 4,
                 M.MAV_MODE_FLAG_SAFETY_ARMED if commander.armed else 0,
                 M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
-            ),
-            self.config.sim_address,
+            )
         )
         self.steps += 1
         snap = self.snapshot
         snap.time_us, snap.state, snap.reference, snap.output = time_us, state, ref, out
         self._sync_link_counters()
+        if self.recorder is not None:
+            self._record_step(ref, out, speeds, state)
         for message in self.telemetry.due(snap):
             self._broadcast(message)
+        self._note_mode()
+        if self.recorder is not None:
+            self.recorder.step = self.steps  # inputs from here on are consumed by the next step
 
     # -- ground station --------------------------------------------------------------------
+
+    def _record_step(
+        self, ref: Reference, out: ControlOutput | None, speeds: Sequence[float], state: Sequence[float]
+    ) -> None:
+        c = self.commander
+        force, torque = (out.force_flu_n, out.torque_flu_nm) if out is not None else (_ZERO3, _ZERO3)
+        rec = self.recorder
+        rec.record(Kind.STEP, STEP_RECORD.pack(  # type: ignore[union-attr]
+            c.mode.custom_mode, 1.0 if c.armed else 0.0,
+            *ref.pos_enu_m, *ref.vel_enu_mps, *ref.acc_enu_mps2, *ref.q_d, *ref.omega_d_radps,
+            *ref.omega_dot_d_radps2, *self.controller.attitude.sliding, *self.controller.position.sliding,
+            *force, *torque, *speeds, *state,
+        ))  # fmt: skip
+
+    def _note_mode(self) -> None:
+        """Log a change of mode or arming state as an event."""
+        c = self.commander
+        now = (c.mode, c.armed)
+        if now != self._reported_mode:
+            self._reported_mode = now
+            if self.recorder is not None:
+                self.recorder.event(
+                    {"type": "mode", "mode": c.mode.name, "armed": c.armed, "failsafe": c.failsafe}
+                )
+
+    def _send_sim(self, msg: mavlink.MAVLink_message) -> bytes:
+        frame = self.sim.pack(msg)
+        self._send_sim_frame(frame)
+        return frame
+
+    def _send_sim_frame(self, frame: bytes) -> None:
+        self.sim.send_bytes(frame, self.config.sim_address)
+        if self.recorder is not None:
+            self.recorder.record(Kind.SIM_OUT, frame)
+
+    def _send_gcs(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        frame = self.gcs.pack(msg)
+        self.gcs.send_bytes(frame, addr)
+        if self.recorder is not None:
+            self.recorder.record(Kind.GCS_OUT, pack_address(addr) + frame)
 
     def _broadcast(self, msg: mavlink.MAVLink_message) -> None:
         frame = self.gcs.pack(msg)
         for peer in self.peers:
             self.gcs.send_bytes(frame, peer)
+        if self.recorder is not None:
+            self.recorder.record(Kind.GCS_OUT, _BROADCAST_ADDRESS + frame)
 
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT to every ground station; long texts go in 50-byte chunks with an id."""
         data = text.encode("utf-8", "replace")
         chunks = [data[i : i + 50] for i in range(0, len(data), 50)] or [b""]
         ident = 0 if len(chunks) == 1 else (self.steps % 65535) + 1
+        if self.recorder is not None:
+            self.recorder.event({"type": "statustext", "severity": severity, "text": text})
         for seq, chunk in enumerate(chunks):
             self._broadcast(M.MAVLink_statustext_message(severity, chunk, ident, seq))
 
@@ -316,12 +427,13 @@ class Onboard:
             result, text = M.MAV_RESULT_DENIED, f"command {msg.command} refused: {exc}"
         if result != M.MAV_RESULT_ACCEPTED and text:
             self._refusal(text)
-        self.gcs.send(
+        self._send_gcs(
             M.MAVLink_command_ack_message(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             ),
             addr,
         )
+        self._note_mode()
 
     def _execute(self, command: int, p: Sequence[float], addr: Address) -> tuple[int, str]:
         c = self.commander
@@ -363,7 +475,7 @@ class Onboard:
             message = self.telemetry.build(msg_id, self.snapshot)
             if message is None:
                 return M.MAV_RESULT_TEMPORARILY_REJECTED, f"request refused: no data yet for message {msg_id}"
-            self.gcs.send(message, addr)
+            self._send_gcs(message, addr)
             return M.MAV_RESULT_ACCEPTED, ""
         return M.MAV_RESULT_UNSUPPORTED, f"command {command} is not supported"
 
@@ -387,7 +499,7 @@ class Onboard:
         if addr is None:
             self._broadcast(msg)
         else:
-            self.gcs.send(msg, addr)
+            self._send_gcs(msg, addr)
 
     def _on_param_request_list(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
         for name in self.params:
@@ -431,6 +543,8 @@ class Onboard:
 
     def _on_param_change(self, name: str, value: float) -> None:
         self._param_dirty = True
+        if self.recorder is not None:
+            self.recorder.event({"type": "param", "name": name, "value": value})
 
     def _apply_params(self) -> None:
         """Apply changed gains and prefilter settings at a step boundary; integrals persist."""

@@ -168,10 +168,15 @@ def cmd_sitl(args: argparse.Namespace) -> int:
 
 def _run_mission(args: argparse.Namespace, port: int) -> int:
     from ground.client import GroundClient
+    from ground.errors import GroundError
     from ground.mission import fly_paper_mission
 
-    with GroundClient.connect(f"udpin:127.0.0.1:{port}") as client:
-        summary = fly_paper_mission(client, duration_s=args.duration, rate_hz=args.rate)
+    try:
+        with GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as client:
+            summary = fly_paper_mission(client, duration_s=args.duration, rate_hz=args.rate)
+    except GroundError as exc:
+        print(f"fofro sitl: mission failed: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     text = json.dumps(summary, indent=2)
     print(text)
     if args.out:

@@ -75,11 +75,11 @@ class UdpMavlink:
         self.send_bytes(frame, addr)
         return frame
 
-    def receive(self, max_datagrams: int = 64) -> Iterator[tuple[mavlink.MAVLink_message, Address, bytes]]:
-        """The messages of up to ``max_datagrams`` waiting datagrams, with sender and raw bytes.
+    def receive_datagrams(self, max_datagrams: int = 64) -> Iterator[tuple[bytes, Address]]:
+        """Up to ``max_datagrams`` waiting datagrams with their senders.
 
-        The lockstep loop asks for one datagram at a time: the extra ``recvfrom`` that would
-        only learn that the queue is empty costs as much as the step's useful I/O.
+        The lockstep loop asks for one at a time: the extra ``recvfrom`` that would only learn
+        that the queue is empty costs as much as the step's useful I/O.
         """
         for _ in range(max_datagrams):
             try:
@@ -89,10 +89,16 @@ class UdpMavlink:
             except ConnectionRefusedError:
                 continue  # ICMP from an earlier send to a closed port; not an input
             self.counters.datagrams += 1
-            for msg in self._parse(data):
+            yield data, addr
+
+    def receive(self, max_datagrams: int = 64) -> Iterator[tuple[mavlink.MAVLink_message, Address, bytes]]:
+        """The messages of up to ``max_datagrams`` waiting datagrams, with sender and raw bytes."""
+        for data, addr in self.receive_datagrams(max_datagrams):
+            for msg in self.parse(data):
                 yield msg, addr, data
 
-    def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """The messages of one datagram; bad frames are counted and dropped."""
         frames = split_frames(data)
         if frames is None:
             self.counters.malformed += 1

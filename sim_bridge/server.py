@@ -26,6 +26,7 @@ Anything that arrives on the socket is counted and never stops the loop.
 from __future__ import annotations
 
 import math
+import select
 import socket
 import time
 from collections.abc import Iterator
@@ -181,6 +182,8 @@ class SimServer:
             raise ValueError(f"plant step {plant.dt_s} s is not a whole number of microseconds")
         self.plant = plant
         self.sock = sock
+        sock.setblocking(False)  # waits happen in select(), see _receive
+        self._rlist = (sock,)
         self.speed = speed
         self.resend_timeout_s = resend_timeout_s
         self.dt_us = round(dt_us)
@@ -321,19 +324,23 @@ class SimServer:
 
     def _receive(self, deadline: float, spin: bool) -> tuple[bytes, Address] | None:
         """The next datagram before ``deadline`` (perf_counter s), or None. With ``spin``
-        the last :data:`SPIN_S` is polled instead of slept, for accurate pacing."""
-        sock = self.sock
+        the last :data:`SPIN_S` is polled instead of slept, for accurate pacing.
+
+        Waits in select(), whose timeout has µs resolution; a socket timeout goes through
+        poll() in whole milliseconds, which would wreck a 1 ms period.
+        """
+        sock, rlist = self.sock, self._rlist
         while not self._stop:
             remaining = deadline - time.perf_counter()
             if remaining <= 0.0:
                 return None
-            if spin and remaining <= SPIN_S:
-                sock.settimeout(0.0)
-            else:
-                sock.settimeout(min(remaining - SPIN_S if spin else remaining, IDLE_POLL_S))
+            if spin:
+                remaining = remaining - SPIN_S if remaining > SPIN_S else 0.0
+            if not select.select(rlist, (), (), min(remaining, IDLE_POLL_S))[0]:
+                continue
             try:
                 return sock.recvfrom(RECV_BYTES)
-            except (TimeoutError, BlockingIOError):
+            except BlockingIOError:
                 continue
             except OSError:
                 self.counters.socket_errors += 1

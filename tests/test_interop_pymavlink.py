@@ -54,7 +54,7 @@ class Gcs:
                 *self.target, 0, 0, 0, 0, 0, 0, 0, 0,
             )  # fmt: skip
 
-    def wait(self, predicate, wall_s: float, vehicle_s: float | None = None, types=None):  # noqa: ANN001
+    def wait(self, predicate, wall_s: float, vehicle_s: float | None = None, types=None):
         """First message satisfying ``predicate``, servicing the link meanwhile; fails after
         ``wall_s`` of wall time or ``vehicle_s`` of vehicle time (time_boot_ms)."""
         wall_deadline = time.monotonic() + wall_s
@@ -96,7 +96,8 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
         # The FC needs state before it can arm; LOCAL_POSITION_NED says it has some.
-        gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 10.0)
+        start = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 10.0)
+        assert abs(start.z) < 0.5, start  # resting on the ground
 
         ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == M.MAV_RESULT_ACCEPTED, ack
@@ -115,7 +116,7 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
-        def arrived(m) -> bool:  # noqa: ANN001
+        def arrived(m) -> bool:
             if m.get_type() != "LOCAL_POSITION_NED":
                 return False
             err = max(abs(m.x - TARGET_NED[0]), abs(m.y - TARGET_NED[1]), abs(m.z - TARGET_NED[2]))

@@ -1,0 +1,186 @@
+"""Interop: MAVProxy, headless, as a real process driven through its stdin.
+
+MAVProxy connects, shows the vehicle's mode and armed state, fetches the full parameter
+list over the PARAM protocol, sets a parameter and arms. An independent pymavlink peer on
+the FC's own GCS socket confirms the arming and the parameter change from the vehicle side.
+
+Headless notes (MAVProxy 1.8.x): no ``--console``/``--map`` and no DISPLAY are needed. With
+``--daemon``/``--non-interactive`` MAVProxy ignores stdin, so it runs interactively with a
+pipe for stdin; closing the pipe (EOF) ends its input loop, SIGTERM alone does not. The module
+list leaves out ``ftp`` (the FC has no MAVLink FTP; MAVProxy would wait for the FTP fetch to time
+out before falling back to PARAM_REQUEST_LIST) and the mission/fence/rally modules (no
+mission protocol yet).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from fofro_fc.modes import FlightMode
+from fofro_fc.params import SPECS
+
+pytestmark = pytest.mark.timeout(90)
+
+M = mavutil.mavlink
+MODULES = "param,arm,mode,misc,cmdlong"
+HOLD = FlightMode.HOLD.custom_mode
+
+
+class MavProxy:
+    """``mavproxy.py`` as a child process: commands on stdin, output lines in a queue."""
+
+    def __init__(self, master: str, state_dir: Path) -> None:
+        exe = Path(sys.executable).with_name("mavproxy.py")
+        cmd = [str(exe) if exe.exists() else "mavproxy.py", f"--master={master}",
+               f"--state-basedir={state_dir}", f"--default-modules={MODULES}",
+               "--source-system=255", "--source-component=190"]  # fmt: skip
+        env = dict(os.environ, PYTHONUNBUFFERED="1", HOME=str(state_dir))  # no ~/.mavinit.scr
+        env.pop("DISPLAY", None)
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env=env, cwd=state_dir, start_new_session=True,
+        )  # fmt: skip
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.transcript: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.transcript.append(f">>> {command}")
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern: str, timeout_s: float = 10.0) -> re.Match[str]:
+        """The first new output line matching ``pattern`` (a regex), within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        regex = re.compile(pattern)
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+                continue
+            self.transcript.append(line)
+            if match := regex.search(line):
+                return match
+        tail = "\n".join(self.transcript[-40:])
+        pytest.fail(f"MAVProxy did not print /{pattern}/ within {timeout_s} s "
+                    f"(exit code {self.proc.poll()}); its output:\n{tail}")
+
+    def stop(self) -> int:
+        """EOF on stdin ends MAVProxy's input loop; SIGTERM, then SIGKILL, by PID if it lingers."""
+        proc = self.proc
+        if proc.poll() is None:
+            try:
+                proc.send_signal(15)
+                proc.stdin.close()  # type: ignore[union-attr]
+            except (BrokenPipeError, OSError):
+                pass
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        return proc.returncode
+
+
+class Peer:
+    """An independent pymavlink peer talking to the FC's GCS socket (the FC answers it)."""
+
+    def __init__(self, port: int) -> None:
+        self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
+                                              source_component=191)
+        self._next_hello = 0.0
+
+    def wait(self, predicate, timeout_s: float = 10.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if time.monotonic() >= self._next_hello:  # keeps the FC sending to us
+                self._next_hello = time.monotonic() + 1.0
+                self.mav.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            msg = self.mav.recv_match(blocking=True, timeout=0.1)
+            if msg is not None and msg.get_srcSystem() == 1 and predicate(msg):
+                return msg
+        pytest.fail(f"the independent peer did not see it within {timeout_s} s")
+
+    def close(self) -> None:
+        self.mav.close()
+
+
+def _is(kind: str):
+    return lambda m: m.get_type() == kind
+
+
+def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
+    stack, gcs_port = sitl_stack
+    peer = Peer(stack.gcs_bind_port)
+    mavproxy = MavProxy(f"udpin:127.0.0.1:{gcs_port}", tmp_path)
+    try:
+        hb = peer.wait(_is("HEARTBEAT"))
+        assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == HOLD
+
+        # Connect: MAVProxy detects vehicle 1:1 and shows its mode. Autopilot GENERIC has no
+        # mode names in MAVProxy, so its prompt carries the raw custom_mode: PX4's HOLD.
+        mavproxy.expect(r"Detected vehicle 1:1", 20.0)
+        mavproxy.expect(rf"Mode\({HOLD}\)>")
+        mavproxy.send("status HEARTBEAT")
+        m = mavproxy.expect(r"HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : (\d+), "
+                            r"custom_mode : (\d+)")
+        assert [int(g) for g in m.groups()] == [
+            M.MAV_TYPE_DODECAROTOR, M.MAV_AUTOPILOT_GENERIC, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, HOLD]
+
+        # The full parameter list over the PARAM protocol, then saved and read back.
+        mavproxy.send("param fetch")
+        mavproxy.expect(r"Requested parameter list$")
+        m = mavproxy.expect(r"Received (\d+) parameters$", 20.0)
+        assert int(m.group(1)) == len(SPECS)
+        saved = tmp_path / "fofro.parm"
+        mavproxy.send(f"param save {saved}")
+        mavproxy.expect(rf"Saved {len(SPECS)} parameters to {re.escape(str(saved))}$")
+        values = dict(line.split() for line in saved.read_text().splitlines() if line.strip())
+        assert {name: float(v) for name, v in values.items()} == pytest.approx(
+            {spec.name: float(spec.default) for spec in SPECS})
+        mavproxy.send("param show MIS_TAKEOFF_ALT")
+        mavproxy.expect(r"MIS_TAKEOFF_ALT\s+2\.5")
+
+        # A parameter change from MAVProxy reaches the vehicle: every peer hears the new value.
+        mavproxy.send("param set MIS_TAKEOFF_ALT 3.5")
+        value = peer.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MIS_TAKEOFF_ALT")
+        assert value.param_value == pytest.approx(3.5) and value.param_type == M.MAV_PARAM_TYPE_REAL32
+        assert (value.param_count, value.param_index) == (len(SPECS), [s.name for s in SPECS].index(
+            "MIS_TAKEOFF_ALT"))
+
+        # Arm: the FC's ACK, its STATUSTEXT, MAVProxy's armed notice, and the vehicle's heartbeat.
+        mavproxy.send("arm throttle")
+        mavproxy.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED")
+        mavproxy.expect(r"(^|> )ARMED$")
+        hb = peer.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_ACTIVE
+        mavproxy.send("status HEARTBEAT")
+        m = mavproxy.expect(r"HEARTBEAT \{type : 29, autopilot : 0, base_mode : (\d+)")
+        assert int(m.group(1)) & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+        # And disarm again (on the ground, so no force needed).
+        mavproxy.send("disarm")
+        mavproxy.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED")
+        peer.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert mavproxy.proc.poll() is None, "MAVProxy exited early"
+    finally:
+        mavproxy.stop()
+        peer.close()
