@@ -49,9 +49,16 @@ def cmd_fc(args: argparse.Namespace) -> int:
         gcs_outputs=tuple(args.gcs_out) if args.gcs_out else OnboardConfig.gcs_outputs,
         origin=args.origin,
     )
+    logger = None
+    if args.log_dir:
+        from logs.recorder import LoggerProcess, log_path
+
+        logger = LoggerProcess(log_path(args.log_dir))
     try:
-        fc = Onboard(airframe, params, config)
+        fc = Onboard(airframe, params, config, recorder=logger.recorder if logger else None)
     except OSError as exc:
+        if logger is not None:
+            logger.close()
         raise CliError(
             f"cannot open UDP port {args.gcs_bind[0]}:{args.gcs_bind[1]}: {exc.strerror}"
         ) from None
@@ -71,6 +78,13 @@ def cmd_fc(args: argparse.Namespace) -> int:
         fc.run(lambda: bool(stop))
     finally:
         fc.close()
+        if logger is not None:
+            code = logger.close()
+            if not args.quiet:
+                print(
+                    f"fofro fc: log {logger.path}" + ("" if code == 0 else f" (logger exited {code})"),
+                    file=sys.stderr,
+                )
     if not args.quiet:
         c = fc.counters
         print(
@@ -117,5 +131,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=(47.397742, 8.545594, 488.0),
         help="geodetic origin LAT,LON,ALT of the local frame (default: %(default)s)",
     )
+    p.add_argument("--log-dir", help="write this run's MCAP flight log into this directory")
     p.add_argument("--quiet", action="store_true", help="no start/stop lines on stderr")
     p.set_defaults(func=cmd_fc)

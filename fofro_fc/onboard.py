@@ -124,9 +124,13 @@ class Onboard:
         self._reported_mode = (self.commander.mode, self.commander.armed)
         params.on_change(self._on_param_change)
         if recorder is not None:
-            recorder.record(
-                Kind.META, encode_json(run_metadata(airframe.to_dict(), params.as_dict(), sys.argv))
-            )
+            meta = run_metadata(airframe.to_dict(), params.as_dict(), sys.argv)
+            meta["config"] = {
+                "sim_address": list(config.sim_address),
+                "gcs_outputs": [list(a) for a in config.gcs_outputs],
+                "origin": list(config.origin),
+            }
+            recorder.record(Kind.META, encode_json(meta))
 
     # -- time ------------------------------------------------------------------------------
 
@@ -155,9 +159,7 @@ class Onboard:
         readable, _, _ = select.select([self.gcs, self.sim], [], [], timeout_s)
         rec = self.recorder
         if readable:
-            self._wall_now = self._clock()
-            if rec is not None:
-                rec.record(Kind.WALL, _DOUBLE.pack(self._wall_now))
+            self.set_wall_time(self._clock())
         # GCS first: whatever it sent before this state takes effect at this step.
         if self.gcs in readable:
             for data, addr in self.gcs.receive_datagrams(GCS_DATAGRAMS_PER_POLL):
@@ -168,6 +170,12 @@ class Onboard:
         self.wall_tasks()
         if rec is not None:
             rec.maybe_flush()
+
+    def set_wall_time(self, wall: float) -> None:
+        """The wall time (s) the following inputs are handled at; logged for replay."""
+        self._wall_now = wall
+        if self.recorder is not None:
+            self.recorder.record(Kind.WALL, _DOUBLE.pack(wall))
 
     def handle_gcs_datagram(self, data: bytes, addr: Address) -> None:
         """One datagram from a ground station (live, or from a log in replay)."""

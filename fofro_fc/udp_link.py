@@ -37,31 +37,57 @@ def parse_address(text: str) -> Address:
     return host, number
 
 
-class UdpMavlink:
-    """MAVLink 2 over one UDP socket bound to ``bind``.
+class MavlinkCodec:
+    """Packing and datagram-exact parsing of MAVLink 2, with counters; no I/O.
 
     Args:
-        bind: local (host, port); port 0 picks a free one.
         system_id, component_id: our identity in packed messages.
     """
 
+    def __init__(self, system_id: int, component_id: int) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.counters = LinkCounters()
+
+    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        return msg.pack(self.mav)
+
+    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """The messages of one datagram; bad frames are counted and dropped."""
+        frames = split_frames(data)
+        if frames is None:
+            self.counters.malformed += 1
+            return []
+        good = []
+        for frame in frames:
+            try:
+                msg = self.mav.decode(bytearray(frame))
+            except Exception:
+                self.counters.malformed += 1
+                continue
+            if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
+                self.counters.malformed += 1
+            else:
+                good.append(msg)
+        self.counters.messages += len(good)
+        return good
+
+
+class UdpMavlink(MavlinkCodec):
+    """MAVLink 2 over one UDP socket bound to ``bind`` (port 0 picks a free one)."""
+
     def __init__(self, bind: Address, system_id: int, component_id: int) -> None:
+        super().__init__(system_id, component_id)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind(bind)
         self.sock.setblocking(False)
         self.address: Address = self.sock.getsockname()
-        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self.counters = LinkCounters()
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
     def close(self) -> None:
         self.sock.close()
-
-    def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        return msg.pack(self.mav)
 
     def send_bytes(self, frame: bytes, addr: Address) -> None:
         try:
@@ -96,26 +122,6 @@ class UdpMavlink:
         for data, addr in self.receive_datagrams(max_datagrams):
             for msg in self.parse(data):
                 yield msg, addr, data
-
-    def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """The messages of one datagram; bad frames are counted and dropped."""
-        frames = split_frames(data)
-        if frames is None:
-            self.counters.malformed += 1
-            return []
-        good = []
-        for frame in frames:
-            try:
-                msg = self.mav.decode(bytearray(frame))
-            except Exception:
-                self.counters.malformed += 1
-                continue
-            if msg.get_type() == "UNKNOWN" or msg.get_msgId() < 0:
-                self.counters.malformed += 1
-            else:
-                good.append(msg)
-        self.counters.messages += len(good)
-        return good
 
 
 def split_frames(data: bytes) -> list[bytes] | None:

@@ -194,6 +194,14 @@ class SimServer:
         self.wall_s = 0.0
         self._omega_max = plant.airframe.rotor_speed_max
         self._mav = mavlink2.MAVLink(None, srcSystem=SIM_SYSTEM_ID, srcComponent=SIM_COMPONENT_ID)
+        self._odometry = self._mav.odometry_encode(
+            time_usec=0, frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
+            child_frame_id=mavlink2.MAV_FRAME_BODY_FRD, x=0.0, y=0.0, z=0.0, q=[1.0, 0.0, 0.0, 0.0],
+            vx=0.0, vy=0.0, vz=0.0, rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0,
+            pose_covariance=_UNKNOWN_COVARIANCE, velocity_covariance=_UNKNOWN_COVARIANCE,
+            reset_counter=0, estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
+            quality=100,  # ground truth
+        )  # fmt: skip
         self._step = 0
         self._stop = False
 
@@ -265,13 +273,17 @@ class SimServer:
         held = _ZERO_ROTORS
         last_answer = self._step
         anchor, anchor_step = perf(), self._step
-        last_send = None
+        last_release = None
+        # Each state is packed as soon as it is integrated, so that at its slot only the
+        # sendto is left: the period statistics time that release, taken just before sendto.
+        packet = self._pack_state()
         while not self._done():
-            self._send(self._pack_state())
-            sent = perf()
-            if last_send is not None:
-                stats.record(sent - last_send)
-            last_send = sent
+            _wait_until(anchor + (self._step - anchor_step) * period)
+            release = perf()
+            if last_release is not None:
+                stats.record(release - last_release)
+            last_release = release
+            self._send(packet)
             deadline = anchor + (self._step + 1 - anchor_step) * period
             rotors = None
             while rotors is None:
@@ -289,30 +301,24 @@ class SimServer:
             self.plant.step(rotors)
             self._step += 1
             self.counters.steps += 1
+            packet = self._pack_state()
             now = perf()
             if now > deadline + period:
                 # The loop cannot keep this pace: restart the schedule from now instead of
                 # bursting steps to catch up.
                 self.counters.overruns += 1
                 anchor, anchor_step = now, self._step
-            else:
-                _wait_until(deadline)
 
     # -- I/O ---------------------------------------------------------------------------------
 
     def _pack_state(self) -> bytes:
-        mav = self._mav
-        return mav.odometry_encode(
-            time_usec=self.time_usec,
-            frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
-            child_frame_id=mavlink2.MAV_FRAME_BODY_FRD,
-            pose_covariance=_UNKNOWN_COVARIANCE,
-            velocity_covariance=_UNKNOWN_COVARIANCE,
-            reset_counter=0,
-            estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
-            quality=100,  # ground truth
-            **state_to_odometry(self.plant.state),
-        ).pack(mav)
+        # One message object, refilled each step: building a fresh one with odometry_encode
+        # costs 3 µs more per step.
+        msg = self._odometry
+        msg.time_usec = self.time_usec
+        for name, value in state_to_odometry(self.plant.state).items():
+            setattr(msg, name, value)
+        return msg.pack(self._mav)
 
     def _send(self, packet: bytes) -> None:
         if self.peer is None:
