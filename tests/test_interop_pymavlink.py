@@ -7,6 +7,7 @@ Waits are bounded both by the vehicle's ``time_boot_ms`` and by a wall-clock cap
 
 from __future__ import annotations
 
+import socket
 import time
 
 import pytest
@@ -34,6 +35,8 @@ class Gcs:
         self.mav = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
         )
+        # At ~5x real time the FC sends ~2000 datagrams/s; a roomy buffer rides out GC pauses.
+        self.mav.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.target: tuple[float, float, float] | None = None
         self._next_heartbeat = 0.0
         self._next_setpoint = 0.0
@@ -78,11 +81,30 @@ class Gcs:
                 return msg
         pytest.fail(f"not within {wall_s} s of wall time; last: {last}")
 
-    def command(self, command: int, *params: float) -> object:
+    def pump(self, wall_s: float) -> None:
+        """Keep reading and servicing the link for ``wall_s`` (nothing is awaited)."""
+        deadline = time.monotonic() + wall_s
+        while time.monotonic() < deadline:
+            self.service()
+            self.mav.recv_match(blocking=True, timeout=0.01)
+
+    def command(self, command: int, *params: float, attempts: int = 3) -> object:
+        """COMMAND_LONG and its COMMAND_ACK; resent with ``confirmation`` + 1 after 1.5 s
+        without an answer, as ground stations do (MAVLink command protocol)."""
         p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
-        self.mav.mav.command_long_send(1, 1, command, 0, *p)
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, 5.0,
-                         types=["COMMAND_ACK", "STATUSTEXT", "LOCAL_POSITION_NED"])
+        for confirmation in range(attempts):
+            self.mav.mav.command_long_send(1, 1, command, confirmation, *p)
+            deadline = time.monotonic() + 1.5
+            while time.monotonic() < deadline:
+                self.service()
+                msg = self.mav.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.02)
+                if msg is not None and msg.get_type() == "STATUSTEXT":
+                    print(f"FC: {msg.text}")
+                elif msg is not None and msg.command == command:
+                    if confirmation:
+                        print(f"command {command}: ACK after {confirmation} resend(s)")
+                    return msg
+        pytest.fail(f"no COMMAND_ACK for command {command} after {attempts} attempts")
 
 
 def test_pymavlink_arm_offboard_and_track(sitl_stack):
@@ -105,9 +127,7 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
 
         gcs.target = TARGET_NED
         gcs.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED", 5.0)  # a few setpoints out
-        for _ in range(5):
-            gcs.service()
-            time.sleep(SETPOINT_PERIOD_S)
+        gcs.pump(0.2)  # OFFBOARD needs a live stream: a few more setpoints first
         ack = gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
         assert ack.result == M.MAV_RESULT_ACCEPTED, ack
 

@@ -1,0 +1,185 @@
+"""``fofro log``: info, plot, export, replay and play for FOFRO MCAP flight logs.
+
+Every subcommand reads the log best-effort (a truncated file yields what precedes the damage
+and says so) and answers bad input with one line on stderr and exit code 2. Progress goes to
+stderr, and only when stderr is a terminal, so piped stdout stays clean.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from fofro_fc.cliutil import EXIT_FAILED, EXIT_OK, CliError, positive_float, progress_printer
+
+if TYPE_CHECKING:
+    from logs.mcap_log import FlightLog
+
+
+def _open(path: str) -> FlightLog:
+    from logs.mcap_log import LogFormatError, read_log
+
+    try:
+        log = read_log(path)
+    except LogFormatError as exc:
+        raise CliError(str(exc)) from None
+    if log.truncated:
+        print(
+            f"fofro log: {path}: truncated or damaged ({log.truncated}); "
+            f"recovered {len(log.records)} records",
+            file=sys.stderr,
+        )
+    return log
+
+
+def _param_overrides(items: list[str]) -> dict[str, float]:
+    from fofro_fc.params import ParamError, Parameters
+
+    table = Parameters()
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise CliError(f"--param {item!r} is not NAME=VALUE")
+        try:
+            number = float(value)
+        except ValueError:
+            raise CliError(f"--param {item!r}: value {value!r} is not a number") from None
+        try:
+            out[name] = table.spec(name).check(number)
+        except ParamError as exc:
+            raise CliError(f"--param {item!r}: {exc}") from None
+    return out
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from logs.replay import replay
+
+    log = _open(args.file)
+    overrides = _param_overrides(args.param or [])
+    if args.closed_loop:
+        from logs.whatif import closed_loop
+
+        return closed_loop(log, overrides, out_dir=Path(args.out) if args.out else None)
+    progress = progress_printer(1.0, unit="of the log")
+    result = replay(log, overrides, progress=None if progress is None else lambda f: progress(f))
+    if progress is not None:
+        print(file=sys.stderr)
+    if overrides:
+        from logs.whatif import write_what_if
+
+        write_what_if(log, result, overrides, out_dir=Path(args.out) if args.out else None)
+        return EXIT_OK
+    if result.identical:
+        print(f"replay matches the log bit for bit: {result.outputs_compared} outputs compared")
+        return EXIT_OK
+    d = result.divergence
+    print(f"replay diverges at step {d.step} (t = {d.time_s:.3f} s): {d.what}")  # type: ignore[union-attr]
+    return EXIT_FAILED
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from logs.info import print_info
+
+    print_info(_open(args.file))
+    return EXIT_OK
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from logs.plot import plot_log
+
+    out = Path(args.out) if args.out else Path(args.file).with_suffix("")
+    for path in plot_log(_open(args.file), out):
+        print(path)
+    return EXIT_OK
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from logs.export import export_csv, export_tlog
+
+    log = _open(args.file)
+    if args.format == "tlog":
+        out = Path(args.out) if args.out else Path(args.file).with_suffix(".tlog")
+        print(export_tlog(log, out))
+    else:
+        out = Path(args.out) if args.out else Path(args.file).with_suffix("")
+        for path in export_csv(log, out):
+            print(path)
+    return EXIT_OK
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from logs.play import play
+
+    return play(_open(args.file), args.to, speed=args.speed)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "log",
+        help="inspect, plot, export, replay and play MCAP flight logs",
+        description="Tools for the FC's MCAP flight logs (see `fofro fc --log-dir`).",
+    )
+    log_sub = p.add_subparsers(dest="log_command", metavar="<action>", required=True)
+
+    q = log_sub.add_parser(
+        "info",
+        help="duration, topics, modes, failsafes, parameter changes",
+        description="Summarise a log: duration, topics with counts and rates, the mode "
+        "timeline, failsafes, parameters changed, and whether the file was truncated.",
+    )
+    q.add_argument("file")
+    q.set_defaults(func=cmd_info)
+
+    q = log_sub.add_parser(
+        "plot",
+        help="Flight-Review-style PNG plots",
+        description="PNG plots: position and attitude with their references, tracking "
+        "errors, body rates, F_a and M_a, the 12 rotor speeds, S and S', modes shaded.",
+    )
+    q.add_argument("file")
+    q.add_argument("--out", help="output directory (default: next to the log, named after it)")
+    q.set_defaults(func=cmd_plot)
+
+    q = log_sub.add_parser(
+        "export",
+        help="CSV per topic, or a .tlog of the raw MAVLink frames",
+        description="Export a log as CSV files (one per topic) or as a MAVLink .tlog "
+        "that pymavlink's mavlogdump.py and MAVProxy's playback read.",
+    )
+    q.add_argument("file")
+    q.add_argument("--format", choices=("csv", "tlog"), required=True)
+    q.add_argument("--out", help="output directory (csv) or file (tlog)")
+    q.set_defaults(func=cmd_export)
+
+    q = log_sub.add_parser(
+        "replay",
+        help="re-run the FC on the logged inputs and compare bit for bit",
+        description="Re-run commander, reference, STSMC and allocation on the logged "
+        "inputs, in logged order and time, and compare every output with the log. Exit 0 "
+        "on a bit-exact match, 1 with the first diverging step and field. With --param, "
+        "an open-loop what-if: writes a new log and a comparison plot. With --closed-loop, "
+        "flies the logged GCS command stream again against the simulator.",
+    )
+    q.add_argument("file")
+    q.add_argument("--param", action="append", metavar="NAME=VALUE", help="changed parameter (repeatable)")
+    q.add_argument(
+        "--closed-loop", action="store_true", help="fly the logged GCS commands again against the sim"
+    )
+    q.add_argument("--out", help="output directory for --param / --closed-loop results")
+    q.set_defaults(func=cmd_replay)
+
+    q = log_sub.add_parser(
+        "play",
+        help="send the logged telemetry to a ground station as if live",
+        description="Send the FC's logged GCS-bound frames to a ground station "
+        "(QGroundControl, MAVProxy) at the logged pace, scaled by --speed.",
+    )
+    q.add_argument("file")
+    q.add_argument(
+        "--to", required=True, metavar="udpout:HOST:PORT", help="where to send, e.g. udpout:127.0.0.1:14550"
+    )
+    q.add_argument("--speed", type=positive_float, default=1.0, help="playback speed factor (default: 1)")
+    q.set_defaults(func=cmd_play)
