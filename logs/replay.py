@@ -172,7 +172,10 @@ def describe_difference(a: Output, b: Output) -> str:
     if a.kind != b.kind:
         return f"output kind: log {a.kind.name}, replay {b.kind.name}"
     if (a.step, a.time_us) != (b.step, b.time_us):
-        return f"{a.kind.name} tagged step {a.step} at {a.time_us} µs in the log, step {b.step} at {b.time_us} µs in replay"
+        return (
+            f"{a.kind.name} tagged step {a.step} at {a.time_us} µs in the log, "
+            f"step {b.step} at {b.time_us} µs in replay"
+        )
     if a.kind == Kind.STEP:
         for name, x, y in zip(STEP_FIELDS, STEP_RECORD.unpack(a.payload), STEP_RECORD.unpack(b.payload)):
             if x != y and not (math.isnan(x) and math.isnan(y)):
