@@ -75,6 +75,11 @@ def run_benchmarks(repeats: int = 5, lockstep_window_s: float = 3.0) -> int:
     _row("  steps per second", [steps / t for t in times], "steps/s")
     rtfs = [_lockstep_rtf(lockstep_window_s) for _ in range(repeats)]
     _row("sim + FC over UDP, lockstep, telemetry on", rtfs, "× real time")
+    with tempfile.TemporaryDirectory() as tmp:
+        logged = [_lockstep_rtf(lockstep_window_s, tmp) for _ in range(repeats)]
+    _row("  the same with the onboard MCAP logger", logged, "× real time")
+    cost = 100.0 * (1.0 - statistics.median(logged) / statistics.median(rtfs))
+    print(f"{'  logging cost (median)':<44}{cost:>9.1f} %")
     period = _realtime_period_stats(5.0)
     print(
         f"{'real time (--speed 1), |period - 1 ms|':<44}"

@@ -14,7 +14,14 @@ from collections.abc import Sequence
 from fofro_fc import __version__
 from fofro_fc.cliutil import EXIT_INTERRUPTED, EXIT_USAGE, CliError
 
-COMMAND_MODULES = ("fofro_fc.commands", "fofro_fc.fc_cli", "fofro_fc.sitl", "sim_bridge.cli", "ground.cli", "logs.cli")
+COMMAND_MODULES = (
+    "fofro_fc.commands",
+    "fofro_fc.fc_cli",
+    "fofro_fc.sitl",
+    "sim_bridge.cli",
+    "ground.cli",
+    "logs.cli",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -126,15 +126,14 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     outputs = list(args.gcs_out or ["127.0.0.1:14550", "127.0.0.1:14540"])
     if mission_port is not None:
         outputs.append(f"127.0.0.1:{mission_port}")
-    if args.log_dir:
-        Path(args.log_dir).mkdir(parents=True, exist_ok=True)
+    log_dir = None if args.no_log else args.log_dir
     stack = Stack(
         speed=speed,
         scenario="paper" if args.mission == "paper" else args.scenario,
         sim_port=args.sim_port,
         gcs_bind_port=args.gcs_bind_port,
         gcs_outputs=outputs,
-        log_dir=args.log_dir,
+        log_dir=log_dir,
         quiet=not args.verbose,
     )
     interrupted = []
@@ -159,6 +158,10 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     finally:
         problems = stack.failed()
         codes = stack.stop()
+    if log_dir is not None:
+        logs = sorted(Path(log_dir).glob("fofro-*.mcap"))
+        if logs:
+            print(f"fofro sitl: flight log {logs[-1]}", file=sys.stderr)
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGTERM)}
     if problems or bad:
         print(f"fofro sitl: part failed: {'; '.join(problems) or bad}", file=sys.stderr)
@@ -209,6 +212,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help="ground-station address for the FC; repeatable (default: 127.0.0.1:14550, :14540)",
     )
-    p.add_argument("--log-dir", help="directory for the FC's flight log")
+    p.add_argument("--log-dir", default="flight-logs",
+                   help="directory for the FC's MCAP flight log (default: %(default)s)")
+    p.add_argument("--no-log", action="store_true", help="run the FC without its onboard logger")
     p.add_argument("--verbose", action="store_true", help="let sim and FC print their own start/stop lines")
     p.set_defaults(func=cmd_sitl)
