@@ -25,17 +25,16 @@ def _time_in_process(duration_s: float) -> float:
     return time.perf_counter() - start
 
 
-def _lockstep_rtf(window_s: float) -> float:
+def _lockstep_rtf(window_s: float, log_dir: str | None = None) -> float:
     """Real-time factor of ``fofro sim`` + ``fofro fc`` over UDP in lockstep, armed and
-    holding a hover with all telemetry on, measured by vehicle time over a wall window."""
+    holding a hover with all telemetry on, measured by vehicle time over a wall window;
+    with ``log_dir`` the onboard logger runs too."""
     from fofro_fc.sitl import Stack, free_udp_port
     from ground.client import GroundClient
 
     port = free_udp_port()
-    with (
-        Stack(speed="max", scenario="paper", gcs_outputs=(f"127.0.0.1:{port}",)) as _,
-        GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as gcs,
-    ):
+    stack = Stack(speed="max", scenario="paper", gcs_outputs=(f"127.0.0.1:{port}",), log_dir=log_dir)
+    with stack, GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as gcs:
         gcs.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
         gcs.arm()
         t0, w0 = gcs.telemetry().vehicle_time_s, time.monotonic()
@@ -61,7 +60,7 @@ def _realtime_period_stats(duration_s: float) -> dict[str, float]:
         return json.loads(stats.read_text())["period"]
 
 
-def run_benchmarks(repeats: int = 5, lockstep_window_s: float = 3.0) -> int:
+def run_benchmarks(repeats: int = 5, lockstep_window_s: float = 3.0, rows: str = "all") -> int:
     duration = paper.DURATION_S
     steps = round(duration / paper.DT_S)
     print(f"{repeats} runs per row; real-time factor = simulated s / wall s")
@@ -73,6 +72,8 @@ def run_benchmarks(repeats: int = 5, lockstep_window_s: float = 3.0) -> int:
         "× real time",
     )
     _row("  steps per second", [steps / t for t in times], "steps/s")
+    if rows == "in-process":
+        return 0
     rtfs = [_lockstep_rtf(lockstep_window_s) for _ in range(repeats)]
     _row("sim + FC over UDP, lockstep, telemetry on", rtfs, "× real time")
     with tempfile.TemporaryDirectory() as tmp:

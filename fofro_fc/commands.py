@@ -33,7 +33,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from fofro_fc.bench import run_benchmarks
 
-    return run_benchmarks(repeats=args.repeats)
+    return run_benchmarks(repeats=args.repeats, rows=args.rows)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,4 +57,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "real-time factor (best and median of --repeats runs). A figure, not a test.",
     )
     p.add_argument("--repeats", type=positive_int, default=5, help="runs per row (default: %(default)s)")
+    p.add_argument(
+        "--rows",
+        choices=("all", "in-process"),
+        default="all",
+        help="all rows (default), or only the in-process loop (about a second)",
+    )
     p.set_defaults(func=cmd_bench)

@@ -212,8 +212,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="HOST:PORT",
         help="ground-station address for the FC; repeatable (default: 127.0.0.1:14550, :14540)",
     )
-    p.add_argument("--log-dir", default="flight-logs",
-                   help="directory for the FC's MCAP flight log (default: %(default)s)")
+    p.add_argument(
+        "--log-dir",
+        default="flight-logs",
+        help="directory for the FC's MCAP flight log (default: %(default)s)",
+    )
     p.add_argument("--no-log", action="store_true", help="run the FC without its onboard logger")
     p.add_argument("--verbose", action="store_true", help="let sim and FC print their own start/stop lines")
     p.set_defaults(func=cmd_sitl)

@@ -138,10 +138,11 @@ def test_bad_duration_is_a_one_line_error_exit_2(tmp_path, value):
 
 
 def test_bench_prints_a_real_time_factor():
-    proc = fofro("bench", "--repeats", "1")
+    proc = fofro("bench", "--repeats", "1", "--rows", "in-process")
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stdout.splitlines() if "in process" in line]
     assert len(lines) == 1, proc.stdout
-    # A steps/s figure and two real-time factors such as "40.3×"; no speed is asserted.
-    assert len([tok for tok in lines[0].split() if tok.endswith("×")]) == 2
-    assert "RTF" in proc.stdout and "steps/s" in proc.stdout
+    # Best and median real-time factors, then a steps/s row; no speed is asserted.
+    numbers = [float(tok) for tok in lines[0].split() if tok.replace(".", "", 1).isdigit()]
+    assert len(numbers) >= 2 and all(n > 0 for n in numbers[-2:])
+    assert "× real time" in lines[0] and "steps/s" in proc.stdout

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import queue
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -101,25 +102,47 @@ class MavProxy:
 
 
 class Peer:
-    """An independent pymavlink peer talking to the FC's GCS socket (the FC answers it)."""
+    """An independent pymavlink peer on the FC's GCS socket (the FC answers every peer).
+
+    A thread reads all the time: at ~5x real time the FC sends ~2000 datagrams/s, and an
+    idle socket would overflow and drop the one message a check is waiting for.
+    """
+
+    KINDS = ("HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT")
 
     def __init__(self, port: int) -> None:
         self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
                                               source_component=191)
-        self._next_hello = 0.0
+        self.mav.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.messages: queue.Queue[object] = queue.Queue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_hello = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_hello:  # keeps the FC sending to us
+                next_hello = time.monotonic() + 1.0
+                self.mav.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            msg = self.mav.recv_match(type=list(self.KINDS), blocking=True, timeout=0.1)  # list, not tuple
+            if msg is not None and msg.get_srcSystem() == 1:
+                self.messages.put(msg)
 
     def wait(self, predicate, timeout_s: float = 10.0):
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if time.monotonic() >= self._next_hello:  # keeps the FC sending to us
-                self._next_hello = time.monotonic() + 1.0
-                self.mav.mav.heartbeat_send(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            msg = self.mav.recv_match(blocking=True, timeout=0.1)
-            if msg is not None and msg.get_srcSystem() == 1 and predicate(msg):
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                msg = self.messages.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            if predicate(msg):
                 return msg
         pytest.fail(f"the independent peer did not see it within {timeout_s} s")
 
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
         self.mav.close()
 
 

@@ -1,0 +1,225 @@
+"""``fofro log info``: a text summary of a flight log.
+
+Everything is in vehicle time (the ``log_time`` of the MCAP messages, s since FC start); rates
+are messages per second of vehicle time. The summary is derived from :func:`logs.mcap_log.read_log`
+only, so it works on truncated files and says how much was recovered.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import TextIO
+
+from logs.mcap_log import FlightLog, LogRecord
+from logs.records import Kind
+
+
+@dataclass(frozen=True)
+class ModeChange:
+    """A mode or arming change: vehicle time (s), control step, mode name, armed, failsafe."""
+
+    time_s: float
+    step: int
+    mode: str
+    armed: bool
+    failsafe: str | None
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    """A failsafe seen in the log; ``source`` is "mode" (a mode event's failsafe) or "statustext"."""
+
+    time_s: float
+    step: int
+    source: str
+    text: str
+
+
+@dataclass(frozen=True)
+class ParamChange:
+    """A parameter changed after start: ``old`` is None for a name the start values lacked."""
+
+    time_s: float
+    step: int
+    name: str
+    old: float | None
+    new: float
+
+
+def events(log: FlightLog) -> Iterable[tuple[LogRecord, dict[str, object]]]:
+    """The EVENT records with their decoded JSON (undecodable ones are skipped)."""
+    for rec in log.of(Kind.EVENT):
+        try:
+            value = json.loads(rec.payload)
+        except ValueError:
+            continue
+        if isinstance(value, dict):
+            yield rec, value
+
+
+def mode_timeline(log: FlightLog) -> list[ModeChange]:
+    """Every mode / arming change, in log order."""
+    return [
+        ModeChange(rec.time_us * 1e-6, rec.step, str(ev.get("mode")), bool(ev.get("armed")),
+                   None if ev.get("failsafe") is None else str(ev.get("failsafe")))
+        for rec, ev in events(log)
+        if ev.get("type") == "mode"
+    ]  # fmt: skip
+
+
+def failsafes(log: FlightLog) -> list[Failsafe]:
+    """Mode events that carry a failsafe reason, and STATUSTEXT events mentioning a failsafe."""
+    out = []
+    for rec, ev in events(log):
+        t = rec.time_us * 1e-6
+        if ev.get("type") == "mode" and ev.get("failsafe"):
+            out.append(Failsafe(t, rec.step, "mode", f"{ev.get('mode')}: {ev['failsafe']}"))
+        elif ev.get("type") == "statustext" and "failsafe" in str(ev.get("text", "")).lower():
+            out.append(Failsafe(t, rec.step, "statustext", str(ev["text"])))
+    return out
+
+
+def start_parameters(log: FlightLog) -> dict[str, float]:
+    """The parameter values at FC start (file metadata)."""
+    params = log.metadata.get("parameters")
+    return dict(params) if isinstance(params, dict) else {}
+
+
+def parameter_changes(log: FlightLog) -> list[ParamChange]:
+    """Parameter events whose value differs from the one in force before (start values from
+    the metadata, then earlier events)."""
+    current: dict[str, float | None] = dict(start_parameters(log))
+    out = []
+    for rec, ev in events(log):
+        if ev.get("type") != "param" or "name" not in ev:
+            continue
+        name = str(ev["name"])
+        try:
+            new = float(ev["value"])  # type: ignore[arg-type]
+        except (KeyError, TypeError, ValueError):
+            continue
+        old = current.get(name)
+        if old is None or old != new:
+            out.append(ParamChange(rec.time_us * 1e-6, rec.step, name, old, new))
+        current[name] = new
+    return out
+
+
+def vehicle_time_span(log: FlightLog) -> tuple[float, float] | None:
+    """(first, last) vehicle time of the records, s, or None when there are none."""
+    if not log.records:
+        return None
+    times = [r.time_us for r in log.records]
+    return min(times) * 1e-6, max(times) * 1e-6
+
+
+def _fmt_bytes(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return str(n)
+
+
+def _table(rows: list[tuple[str, ...]], right: set[int], indent: str = "  ") -> list[str]:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for row in rows:
+        cells = [c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths, strict=True))]
+        lines.append((indent + "  ".join(cells)).rstrip())
+    return lines
+
+
+def format_info(log: FlightLog) -> str:
+    """The summary printed by ``fofro log info``."""
+    meta = log.metadata
+    lines: list[str] = []
+
+    def field(label: str, value: object) -> None:
+        lines.append(f"{label + ':':<14}{value}")
+
+    size = log.path.stat().st_size if log.path.exists() else 0
+    field("File", f"{log.path} ({_fmt_bytes(size)})")
+    field("Software", f"{meta.get('package', '?')} {meta.get('version', '?')}, "
+                      f"git revision {meta.get('git_revision') or 'none'}")  # fmt: skip
+    airframe = meta.get("airframe")
+    if isinstance(airframe, dict):
+        extra = f", mass {airframe['mass_kg']} kg" if "mass_kg" in airframe else ""
+        field("Airframe", f"{airframe.get('name', '?')}{extra}")
+    else:
+        field("Airframe", "unknown")
+    field("Parameters", f"{len(start_parameters(log))} at start")
+    if "started_utc" in meta:
+        field("Started", f"{meta['started_utc']} (UTC wall clock)")
+    command = meta.get("command_line")
+    if isinstance(command, list):
+        field("Command", " ".join(str(a) for a in command))
+
+    span = vehicle_time_span(log)
+    duration = span[1] - span[0] if span else 0.0
+    if span:
+        steps = [r.step for r in log.records]
+        field("Duration", f"{duration:.3f} s vehicle time ({span[0]:.3f} → {span[1]:.3f} s, "
+                          f"steps {min(steps)} → {max(steps)})")  # fmt: skip
+    else:
+        field("Duration", "no records")
+    if log.truncated:
+        field("Status", "TRUNCATED or damaged file, read best-effort")
+        field("  stopped at", log.truncated)
+        last = f", up to t = {span[1]:.3f} s" if span else ""
+        field("  recovered", f"{sum(log.topics.values())} messages, {len(log.records)} records{last}")
+    else:
+        field("Status", "complete (file finished properly)")
+
+    lines.append("")
+    lines.append("Topics:")
+    if log.topics:
+        rows = [("topic", "messages", "rate (Hz)")]
+        for topic, count in sorted(log.topics.items()):
+            rate = f"{count / duration:.1f}" if duration > 0 else "-"
+            rows.append((topic, str(count), rate))
+        lines += _table(rows, right={1, 2})
+    else:
+        lines.append("  none")
+
+    lines.append("")
+    lines.append("Mode timeline:")
+    modes = mode_timeline(log)
+    if modes:
+        rows = [("t (s)", "step", "mode", "armed", "failsafe")]
+        rows += [(f"{m.time_s:.3f}", str(m.step), m.mode, "yes" if m.armed else "no", m.failsafe or "")
+                 for m in modes]  # fmt: skip
+        lines += _table(rows, right={0, 1})
+    else:
+        lines.append("  no mode events")
+
+    lines.append("")
+    lines.append("Failsafes:")
+    fs = failsafes(log)
+    if fs:
+        rows = [("t (s)", "step", "source", "what")]
+        rows += [(f"{f.time_s:.3f}", str(f.step), f.source, f.text) for f in fs]
+        lines += _table(rows, right={0, 1})
+    else:
+        lines.append("  none")
+
+    lines.append("")
+    lines.append("Parameters changed:")
+    changes = parameter_changes(log)
+    if changes:
+        rows = [("t (s)", "step", "name", "old", "", "new")]
+        rows += [(f"{c.time_s:.3f}", str(c.step), c.name, "unset" if c.old is None else f"{c.old:g}", "→",
+                  f"{c.new:g}") for c in changes]  # fmt: skip
+        lines += _table(rows, right={0, 1, 3})
+    else:
+        lines.append("  none")
+    return "\n".join(lines)
+
+
+def print_info(log: FlightLog, out: TextIO | None = None) -> None:
+    """Print :func:`format_info` on ``out`` (default stdout)."""
+    import sys
+
+    print(format_info(log), file=out or sys.stdout)
