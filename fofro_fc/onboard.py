@@ -382,6 +382,13 @@ class Onboard:
             return
         handler(self, msg, addr)
 
+    def _on_ping(self, msg: mavlink.MAVLink_message, addr: Address) -> None:
+        """PING protocol: a request (target 0) is answered with its time and sequence."""
+        if msg.target_system == 0 and msg.target_component == 0:
+            self._send_gcs(
+                M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), addr
+            )
+
     def _limits(self) -> Limits:
         p = self.params
         return Limits(p["TGT_MAX_DIST"], p["TGT_MAX_VEL"], p["TGT_MAX_ACC"], p["TGT_MAX_RATE"])
@@ -593,6 +600,7 @@ class Onboard:
         M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
         M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
         M.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
+        M.MAVLINK_MSG_ID_PING: _on_ping,
     }
 
 

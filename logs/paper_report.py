@@ -11,7 +11,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from fofro_fc.quaternion import Quat, conjugate, multiply, to_dcm
+from fofro_fc.quaternion import Quat, to_dcm
+from logs.plot import (
+    attitude_angle,
+    figure_control,
+    figure_rotor_speeds,
+    figure_tracking_errors,
+    quaternion_error,
+    save_figure,
+)
 from sim_bridge.inprocess import COLUMNS, PaperRun
 
 SUMMARY_AFTER_S = 10.0
@@ -19,11 +27,7 @@ SUMMARY_AFTER_S = 10.0
 
 def quaternion_errors(run: PaperRun) -> np.ndarray:
     """Q_e = Q_d⁻¹ ⊗ Q (36) per row, hemisphere q0e ≥ 0, shape (rows, 4)."""
-    q = run.table[:, 7:11]
-    qd = run.table[:, 11:15]
-    out = np.array([multiply(conjugate(tuple(d)), tuple(a)) for a, d in zip(q, qd)])
-    out[out[:, 0] < 0.0] *= -1.0
-    return out
+    return quaternion_error(run.table[:, 7:11], run.table[:, 11:15])
 
 
 def _stats(t: np.ndarray, err: np.ndarray, after_s: float) -> dict[str, float | None]:
@@ -40,8 +44,7 @@ def summary(run: PaperRun) -> dict[str, object]:
     """Tracking and effort figures of a run (errors against the smoothed references)."""
     t = run.column("t")
     pos_err = np.linalg.norm(run.table[:, 1:4] - run.table[:, 4:7], axis=1)
-    qe = quaternion_errors(run)
-    att_err = 2.0 * np.arccos(np.clip(qe[:, 0], -1.0, 1.0))
+    att_err = attitude_angle(quaternion_errors(run))
     omega = run.table[:, COLUMNS.index("Omega1") :]
     force = run.table[:, COLUMNS.index("Fx") : COLUMNS.index("Fx") + 3]
     torque = run.table[:, COLUMNS.index("Mx") : COLUMNS.index("Mx") + 3]
@@ -66,65 +69,22 @@ def write_csv(run: PaperRun, path: Path) -> None:
     np.savetxt(path, run.table, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
 
 
-def _finish(fig: plt.Figure, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def plot_tracking_errors(run: PaperRun, path: Path) -> None:
     """Fig. 5: position error P - P_d (m) and quaternion error Q_e (36)."""
-    t = run.column("t")
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    for i, name in enumerate("XYZ"):
-        ax1.plot(t, run.table[:, 1 + i] - run.table[:, 4 + i], label=f"{name} - {name}d")
-    ax1.set_ylabel("position error [m]")
-    ax1.set_title("Fig. 5: position and quaternion tracking errors")
-    ax1.legend(loc="upper right")
-    qe = quaternion_errors(run)
-    ax2.plot(t, qe[:, 0] - 1.0, label="q0e - 1")
-    for i in range(1, 4):
-        ax2.plot(t, qe[:, i], label=f"q{i}e")
-    ax2.set_ylabel("quaternion error [-]")
-    ax2.set_xlabel("time [s]")
-    ax2.legend(loc="upper right")
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
-    _finish(fig, path)
+    position_err = run.table[:, 1:4] - run.table[:, 4:7]
+    save_figure(figure_tracking_errors(run.column("t"), position_err, quaternion_errors(run)), path)
 
 
 def plot_control(run: PaperRun, path: Path) -> None:
     """Fig. 6: commanded body force F_a (N) and torque M_a (N·m)."""
-    t = run.column("t")
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    for name in ("Fx", "Fy", "Fz"):
-        ax1.plot(t, run.column(name), label=name)
-    ax1.set_ylabel("force F_a (body FLU) [N]")
-    ax1.set_title("Fig. 6: control force and torque")
-    for name in ("Mx", "My", "Mz"):
-        ax2.plot(t, run.column(name), label=name)
-    ax2.set_ylabel("torque M_a (body FLU) [N·m]")
-    ax2.set_xlabel("time [s]")
-    for ax in (ax1, ax2):
-        ax.legend(loc="upper right")
-        ax.grid(True, alpha=0.3)
-    _finish(fig, path)
+    i = COLUMNS.index("Fx")
+    save_figure(figure_control(run.column("t"), run.table[:, i : i + 3], run.table[:, i + 3 : i + 6]), path)
 
 
 def plot_rotor_speeds(run: PaperRun, path: Path) -> None:
     """Fig. 7: the 12 rotor speeds, one opposed pair (j, j+2) per panel."""
-    t = run.column("t")
-    fig, axes = plt.subplots(3, 2, figsize=(10, 7.5), sharex=True)
-    for ax, (j, k) in zip(axes.flat, ((1, 3), (2, 4), (5, 7), (6, 8), (9, 11), (10, 12))):
-        ax.plot(t, run.column(f"Omega{j}"), label=f"Ω{j}")
-        ax.plot(t, run.column(f"Omega{k}"), label=f"Ω{k}")
-        ax.set_ylabel("rotor speed [paper unit]")
-        ax.legend(loc="upper right")
-        ax.grid(True, alpha=0.3)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]")
-    fig.suptitle("Fig. 7: rotor speeds (one rotor of each pair spins)")
-    _finish(fig, path)
+    omega = run.table[:, COLUMNS.index("Omega1") : COLUMNS.index("Omega1") + 12]
+    save_figure(figure_rotor_speeds(run.column("t"), omega), path)
 
 
 def plot_flight_pose(run: PaperRun, path: Path, every_s: float = 1.0, axis_len_m: float = 4.0) -> None:
@@ -147,7 +107,7 @@ def plot_flight_pose(run: PaperRun, path: Path, every_s: float = 1.0, axis_len_m
     ax.set_zlabel("Z up [m]")
     ax.set_title("Fig. 8: flight pose (body x red, y green, z blue, every 1 s)")
     ax.legend(loc="upper left")
-    _finish(fig, path)
+    save_figure(fig, path)
 
 
 def write_outputs(run: PaperRun, out_dir: Path) -> dict[str, object]:

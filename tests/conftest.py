@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -51,3 +54,24 @@ def vehicle(sitl_stack: tuple[Stack, int]) -> Iterator[GroundClient]:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "sim_args(*args): extra `fofro sim` options for sitl_stack")
     config.addinivalue_line("markers", "sitl_speed(speed): `fofro sim --speed` for sitl_stack (default max)")
+
+
+@pytest.fixture(scope="session")
+def short_flight_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real flight log: ``fofro sitl --mission paper --speed max --duration 6`` run once per
+    session on free loopback ports (about 3 s of wall time); returns the ``.mcap`` path."""
+    log_dir = tmp_path_factory.mktemp("short_flight_log")
+    cmd = [
+        sys.executable, "-m", "fofro_fc.cli", "sitl", "--mission", "paper", "--speed", "max",
+        "--duration", "6", "--log-dir", str(log_dir),
+        "--sim-port", str(free_udp_port()), "--gcs-bind-port", str(free_udp_port()),
+        "--gcs-out", f"127.0.0.1:{free_udp_port()}",
+    ]  # fmt: skip
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=90, check=False)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"fofro sitl did not finish within {exc.timeout} s")
+    logs = sorted(log_dir.glob("fofro-*.mcap"))
+    if done.returncode != 0 or len(logs) != 1:
+        pytest.fail(f"fofro sitl exited {done.returncode} with logs {logs}:\n{done.stderr[-2000:]}")
+    return logs[0]

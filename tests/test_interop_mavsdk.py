@@ -16,13 +16,13 @@ import socket
 import subprocess
 import time
 import warnings
+from importlib import metadata
 from pathlib import Path
 
 import pytest
 
 with warnings.catch_warnings():  # "the 'mavsdk' package has been renamed to 'mavsdk-grpc'"
     warnings.simplefilter("ignore", FutureWarning)
-    import mavsdk
     from mavsdk import System
     from mavsdk import bin as mavsdk_bin
     from mavsdk.offboard import PositionNedYaw
@@ -141,7 +141,7 @@ def test_mavsdk_offboard_position(sitl_stack, tmp_path):
     texts: list[str] = []
     try:
         result = asyncio.run(asyncio.wait_for(_fly(grpc_port, texts), 75.0))
-        print(f"mavsdk {getattr(mavsdk, '__version__', '?')}: climbed in {result['climb_wall_s']:.1f} s wall")
+        print(f"mavsdk {metadata.version('mavsdk')}: climbed in {result['climb_wall_s']:.1f} s wall")
     except BaseException:
         print("FC STATUSTEXTs seen by MAVSDK:", *texts, sep="\n  ")
         print("mavsdk_server log (tail):", *log.read_text(errors="replace").splitlines()[-40:], sep="\n  ")

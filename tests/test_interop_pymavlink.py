@@ -126,8 +126,7 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
         assert (ack.target_system, ack.target_component) == (255, 190)
 
         gcs.target = TARGET_NED
-        gcs.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED", 5.0)  # a few setpoints out
-        gcs.pump(0.2)  # OFFBOARD needs a live stream: a few more setpoints first
+        gcs.pump(0.3)  # OFFBOARD needs a live target stream: send some setpoints first
         ack = gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
         assert ack.result == M.MAV_RESULT_ACCEPTED, ack
 
@@ -151,6 +150,8 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
         settle_until = pos.time_boot_ms + 1000
         pos = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= settle_until, 5.0)
         assert abs(pos.z - TARGET_NED[2]) < TOLERANCE_M, pos
+        ref = gcs.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED", 5.0)  # the FC's reference
+        assert (ref.x, ref.y, ref.z) == pytest.approx(TARGET_NED, abs=0.01), ref
         hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1, 5.0)
         assert hb.custom_mode == OFFBOARD and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     finally:

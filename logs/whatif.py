@@ -1,0 +1,700 @@
+"""What-if runs on a flight log: ``fofro log replay FILE --param NAME=VALUE`` (open loop) and
+``fofro log replay FILE --closed-loop [--param ...]``.
+
+**Open loop** (:func:`write_what_if`): the FC ran again on the original flight's inputs with
+changed parameters (:func:`logs.replay.replay`). The vehicle states it saw are the logged ones,
+so only the FC's outputs change: F_a and M_a (N, N·m, body FLU), the rotor speeds (airframe
+unit) and the sliding variables S (45) and S' (56). Written: a new MCAP log of the replayed run
+and a PNG of original against replayed outputs.
+
+**Closed loop** (:func:`closed_loop`): the logged GCS command stream flies again against the
+simulator, with the changed parameters, and the trajectories are compared. The simulator starts
+in lockstep at speed ``max`` from the logged initial state (see :func:`sim_start` for the rule);
+the FC gets every logged start parameter, overridden, in a parameter file, and writes its own
+log, whose per-step records give the new trajectory. Each logged GCS datagram is sent once the
+new run's vehicle time (from telemetry) reaches its logged time (the log tags a datagram with
+the last control step before it was handled, so one sent on step k's telemetry is tagged k
+again when it arrives within the step; the printed delivery lag measures this). To pace at
+1 ms resolution
+the replayer asks the FC for one telemetry message at 1 kHz (:data:`PACING_INTERVAL_US`), from
+its own MAVLink component so that the logged commands and their acknowledgements are unchanged.
+It also sends a GCS HEARTBEAT every wall-clock second (the GCS-loss failsafe is in wall time
+too); the logged heartbeats are replayed as well.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import signal
+import socket
+import sys
+import tempfile
+import time
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from fofro_fc import airframe as airframe_mod
+from fofro_fc.cliutil import EXIT_FAILED, EXIT_OK, progress_printer
+from fofro_fc.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from fofro_fc.onboard import COMPONENT_ID, SYSTEM_ID
+from fofro_fc.quaternion import to_euler321
+from fofro_fc.sitl import Stack
+from logs.mcap_log import McapLogWriter, read_log
+from logs.plot import (
+    TIME_LABEL,
+    StepTable,
+    attitude_angle,
+    mode_intervals,
+    plot_stride,
+    quaternion_error,
+    same_hemisphere,
+    save_figure,
+    shade_modes,
+    step_table,
+)
+from logs.records import Kind, encode_json, unpack_address
+from logs.replay import ReplayResult, _parameters
+
+if TYPE_CHECKING:
+    from logs.mcap_log import FlightLog
+
+M = mavlink
+WHATIF_PNG = "whatif_outputs.png"
+CLOSED_LOOP_PNG = "closedloop_trajectories.png"
+PARAMS_FILE = "params.txt"
+AIRFRAME_FILE = "airframe.toml"
+
+# Closed loop -----------------------------------------------------------------------------
+PACING_INTERVAL_US = 1000  # 1 kHz telemetry for pacing
+PACING_CANDIDATES = (  # streamed messages whose payload starts with time_boot_ms (uint32)
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+)
+_TIMED_MESSAGES = frozenset(
+    {*PACING_CANDIDATES, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED}
+)
+HEARTBEAT_PERIOD_S = 1.0  # wall time
+PACING_RETRY_S = 0.2
+WALL_BUDGET_BASE_S = 30.0  # the run may take this long plus WALL_BUDGET_PER_VEHICLE_S per vehicle s
+WALL_BUDGET_PER_VEHICLE_S = 3.0
+# The sim-start rule (sim_start): "at rest" and "at the origin, level" thresholds.
+REST_SPEED_MPS = 1e-3
+REST_RATE_RADPS = 1e-3
+ORIGIN_TOLERANCE_M = 1e-3
+LEVEL_TOLERANCE_RAD = 1e-3
+CONTACT_TOLERANCE_M = 0.02
+_ACCEPTED = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS)
+
+
+def default_out_dir(log: FlightLog, suffix: str) -> Path:
+    """Next to the log: ``<log stem>-<suffix>/``."""
+    return log.path.with_name(f"{log.path.stem}-{suffix}")
+
+
+# -- comparison helpers -------------------------------------------------------------------
+
+
+def aligned(a: StepTable, b: StepTable) -> tuple[StepTable, StepTable]:
+    """The rows of both tables at the control steps they share, in step order."""
+    _, ia, ib = np.intersect1d(a.step, b.step, assume_unique=False, return_indices=True)
+    return a.subset(ia), b.subset(ib)
+
+
+@dataclass(frozen=True)
+class Extreme:
+    """The largest absolute difference of a group of signals and when it happened."""
+
+    max_abs: float
+    time_s: float
+    rms: float
+
+    @classmethod
+    def of(cls, t: np.ndarray, diff: np.ndarray) -> Extreme:
+        """``diff`` of shape (n,) or (n, k): max over components of |diff|, RMS of its norm."""
+        d = np.abs(diff if diff.ndim == 2 else diff[:, None])
+        if d.size == 0 or np.all(np.isnan(d)):
+            return cls(float("nan"), float("nan"), float("nan"))
+        per_step = np.nanmax(d, axis=1)
+        i = int(np.nanargmax(per_step))
+        norm = np.sqrt(np.nansum(d**2, axis=1))
+        return cls(float(per_step[i]), float(t[i]), float(np.sqrt(np.mean(norm**2))))
+
+
+def _overlay(
+    ax: plt.Axes,
+    t: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    names: Sequence[str],
+    ylabel: str,
+    labels: tuple[str, str],
+) -> None:
+    """Columns of ``a`` (solid) and ``b`` (dashed, same colour), shape (n, k)."""
+    for i, name in enumerate(names):
+        ax.plot(
+            t, a[:, i], color=f"C{i % 10}", lw=1.1, label=f"{name} {labels[0]}" if len(names) <= 4 else None
+        )
+        ax.plot(
+            t,
+            b[:, i],
+            color=f"C{i % 10}",
+            lw=1.0,
+            ls="--",
+            label=f"{name} {labels[1]}" if len(names) <= 4 else None,
+        )
+    if len(names) > 4:  # too many for one legend entry each: say which style is which
+        ax.plot([], [], color="k", lw=1.1, label=labels[0])
+        ax.plot([], [], color="k", lw=1.0, ls="--", label=labels[1])
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="upper right", fontsize="x-small", ncol=2)
+    ax.grid(True, alpha=0.3)
+
+
+def _difference(ax: plt.Axes, t: np.ndarray, diff: np.ndarray, names: Sequence[str], ylabel: str) -> None:
+    for i, name in enumerate(names):
+        ax.plot(t, diff[:, i], color=f"C{i % 10}", lw=1.0, label=name if len(names) <= 6 else None)
+    ax.set_ylabel(ylabel)
+    if len(names) <= 6:
+        ax.legend(loc="upper right", fontsize="x-small", ncol=3)
+    ax.grid(True, alpha=0.3)
+
+
+def _decimated(*tables: StepTable) -> list[StepTable]:
+    stride = plot_stride(len(tables[0]))
+    return [t.subset(stride) for t in tables]
+
+
+# -- open loop ----------------------------------------------------------------------------
+
+_OUTPUT_GROUPS = (  # (title, StepTable accessor, component names, unit)
+    ("F_a (FLU)", StepTable.force, ("Fx", "Fy", "Fz"), "N"),
+    ("M_a (FLU)", StepTable.torque, ("Mx", "My", "Mz"), "N·m"),
+    ("rotor speeds", StepTable.rotor_speeds, tuple(f"Ω{i}" for i in range(1, 13)), "airframe unit"),
+    ("S (45)", lambda tb: tb.sliding()[:, :3], ("S1", "S2", "S3"), "rad/s"),
+    ("S' (56)", lambda tb: tb.sliding()[:, 3:], ("S'1", "S'2", "S'3"), "m/s"),
+)
+
+
+def output_differences(original: StepTable, replayed: StepTable) -> dict[str, Extreme]:
+    """Per output group (F_a, M_a, rotor speeds, S, S'), the largest |replayed − original|."""
+    a, b = aligned(original, replayed)
+    return {title: Extreme.of(a.t_s, get(b) - get(a)) for title, get, _, _ in _OUTPUT_GROUPS}
+
+
+def plot_output_comparison(original: StepTable, replayed: StepTable, path: Path, title: str) -> Path:
+    """Original against replayed outputs (left) and their difference (right), modes shaded."""
+    a, b = aligned(original, replayed)
+    modes = mode_intervals(a)
+    a, b = _decimated(a, b)
+    fig, axes = plt.subplots(len(_OUTPUT_GROUPS), 2, figsize=(14, 13), sharex=True)
+    for row, (name, get, names, unit) in zip(axes, _OUTPUT_GROUPS):
+        _overlay(row[0], a.t_s, get(a), get(b), names, f"{name} [{unit}]", ("log", "replay"))
+        _difference(row[1], a.t_s, get(b) - get(a), names, f"Δ{name} [{unit}]")
+    axes[0, 0].set_title("original (solid) and replayed (dashed)")
+    axes[0, 1].set_title("replayed − original")
+    for ax in axes[-1]:
+        ax.set_xlabel(TIME_LABEL)
+    fig.suptitle(title)
+    shade_modes(fig, modes)
+    return save_figure(fig, path, legend_space=True)
+
+
+def whatif_metadata(log: FlightLog, overrides: dict[str, float]) -> dict[str, object]:
+    """The original metadata with the parameters overridden, and where it came from."""
+    meta = dict(log.metadata)
+    params = dict(meta.get("parameters") or {})  # type: ignore[call-overload]
+    params.update(overrides)
+    meta["parameters"] = params
+    meta["replay_of"] = str(log.path)
+    meta["overrides"] = dict(overrides)
+    meta["note"] = "open-loop what-if: the original flight's inputs replayed with changed parameters"
+    return meta
+
+
+def write_replayed_log(log: FlightLog, result: ReplayResult, overrides: dict[str, float], path: Path) -> Path:
+    """A new MCAP log: META (:func:`whatif_metadata`) then every replayed record, in order."""
+    writer = McapLogWriter(path)
+    try:
+        writer.write(Kind.META, 0, 0, encode_json(whatif_metadata(log, overrides)))
+        for rec in result.replayed:
+            writer.write(rec.kind, rec.step, rec.time_us, rec.payload)
+    finally:
+        writer.close()
+    return path
+
+
+def _overrides_text(overrides: dict[str, float]) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in overrides.items()) or "none"
+
+
+def write_what_if(
+    log: FlightLog, result: ReplayResult, overrides: dict[str, float], out_dir: Path | None = None
+) -> None:
+    """Write the replayed run's log and the output comparison PNG into ``out_dir`` (default:
+    ``<log stem>-whatif/`` next to the log) and print where they are, the first divergence
+    and the largest F_a / M_a differences on stdout."""
+    out_dir = out_dir or default_out_dir(log, "whatif")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    new_log = write_replayed_log(log, result, overrides, out_dir / f"{log.path.stem}-whatif.mcap")
+    original, replayed = step_table(log.records), step_table(result.replayed)
+    print(f"what-if log: {new_log}")
+    if len(original) and len(replayed):
+        png = plot_output_comparison(
+            original, replayed, out_dir / WHATIF_PNG, f"open-loop what-if: {_overrides_text(overrides)}"
+        )
+        print(f"comparison plot: {png}")
+    else:
+        print("comparison plot: none (no control-step records to compare)")
+    d = result.divergence
+    if d is None:
+        print(f"no divergence: {result.outputs_compared} outputs identical to the log")
+    else:
+        print(f"first divergence: step {d.step} (t = {d.time_s:.3f} s): {d.what}")
+    diffs = output_differences(original, replayed)
+    for name, unit in (("F_a (FLU)", "N"), ("M_a (FLU)", "N·m")):
+        e = diffs[name]
+        print(f"max |Δ{name.split()[0]}| = {e.max_abs:.6g} {unit} at t = {e.time_s:.3f} s")
+
+
+# -- closed loop --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SimStart:
+    """How to start the simulator: ``fofro sim`` options and why."""
+
+    scenario: str | None
+    args: tuple[str, ...]
+    reason: str
+
+
+def sim_start(state: Sequence[float], airframe: airframe_mod.Airframe) -> SimStart:
+    """The simulator start for a logged first state (X..wz of :data:`STEP_FIELDS`, ENU/FLU).
+
+    - At rest (speed < 1 mm/s, rates < 1 mrad/s) at the origin (< 1 mm), level (the
+      identity Q of body FLU in ENU, < 1 mrad): ``--scenario paper``, the paper's initial
+      condition (free flight, disturbances (76) on).
+    - Otherwise the logged pose with ``--init-ned`` / ``--init-euler``; with the ground plane
+      if the vehicle rests on it (at rest, Z within 2 cm of the contact model's resting height
+      for that attitude; Z is then set to exactly that height), else ``--no-ground``.
+
+    The sim cannot start with a velocity: a moving first state starts at rest, and the reason
+    says so.
+    """
+    pos, vel, q, rates = state[0:3], state[3:6], tuple(state[6:10]), state[10:13]
+    at_rest = math.hypot(*vel) < REST_SPEED_MPS and math.hypot(*rates) < REST_RATE_RADPS
+    tilt = float(attitude_angle(np.array([q]))[0])
+    if at_rest and math.hypot(*pos) < ORIGIN_TOLERANCE_M and tilt < LEVEL_TOLERANCE_RAD:
+        why = "the first logged state is at rest at the origin, level: the paper's initial condition"
+        return SimStart("paper", (), why)
+    from sim_bridge.contact import ContactModel
+
+    q_ned_frd = quat_enu_flu_to_ned_frd(q)  # type: ignore[arg-type]
+    euler = ",".join(f"{math.degrees(a):.9g}" for a in to_euler321(q_ned_frd))
+    north, east, down = enu_to_ned((pos[0], pos[1], pos[2]))
+    resting = ContactModel.for_airframe(airframe).resting_height_m(q)  # type: ignore[arg-type]
+    if at_rest and abs(pos[2] - resting) < CONTACT_TOLERANCE_M:
+        args = ("--init-ned", f"{north!r},{east!r},{-resting!r}", "--init-euler", euler)
+        return SimStart(None, args, "the first logged state rests on the ground: logged pose, ground on")
+    args = ("--init-ned", f"{north!r},{east!r},{down!r}", "--init-euler", euler, "--no-ground")
+    why = "the first logged state is off the ground: logged pose, --no-ground"
+    if not at_rest:
+        why += " (the sim starts at rest: the logged initial velocity and rates are not reproduced)"
+    return SimStart(None, args, why)
+
+
+def _toml(mapping: dict[str, object]) -> str:
+    """The airframe mapping as TOML (strings, numbers and arrays of them are JSON-compatible)."""
+    return "".join(f"{key} = {json.dumps(value)}\n" for key, value in mapping.items())
+
+
+def _command_acks(log: FlightLog) -> Counter[tuple[int, int]]:
+    """(command, result) of every COMMAND_ACK the original FC sent."""
+    out: Counter[tuple[int, int]] = Counter()
+    mav = M.MAVLink(None)
+    for rec in log.of(Kind.GCS_OUT):
+        _, frame = unpack_address(rec.payload)
+        if len(frame) > 9 and int.from_bytes(frame[7:10], "little") == M.MAVLINK_MSG_ID_COMMAND_ACK:
+            try:
+                msg = mav.decode(bytearray(frame))
+            except Exception:
+                continue
+            out[(msg.command, msg.result)] += 1
+    return out
+
+
+def _frames(data: bytes) -> list[tuple[int, bytes]]:
+    """(message id, whole frame) of each MAVLink 2 frame in a datagram."""
+    out, i = [], 0
+    while i + 10 <= len(data) and data[i] == 0xFD:
+        length = data[i + 1]
+        size = 12 + length + (13 if data[i + 2] & 0x01 else 0)
+        out.append((int.from_bytes(data[i + 7 : i + 10], "little"), data[i : i + size]))
+        i += size
+    return out
+
+
+class GcsReplayer:
+    """Sends a log's GCS datagrams to a live FC at their logged vehicle times.
+
+    Args:
+        sock: bound UDP socket; the FC sends its telemetry here.
+        fc_address: the FC's GCS link.
+        datagrams: (vehicle time µs at which the original FC consumed it, datagram), in order.
+        gcs_system, gcs_component: the logged ground station's MAVLink ids (its heartbeats).
+    """
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        fc_address: tuple[str, int],
+        datagrams: Sequence[tuple[int, bytes]],
+        gcs_system: int,
+        gcs_component: int,
+        pacing_message: int | None,
+    ) -> None:
+        self.sock = sock
+        self.fc = fc_address
+        self.datagrams = datagrams
+        self.sent = 0
+        self.vehicle_time_us = -1
+        self.acks: Counter[tuple[int, int]] = Counter()
+        self.texts: list[str] = []
+        self.pacing_message = pacing_message
+        self.pacing_acked: int | None = None  # MAV_RESULT of the pacing request
+        self._gcs = M.MAVLink(None, srcSystem=gcs_system, srcComponent=gcs_component)
+        self._pacer_component = gcs_component + 1 if gcs_component < 255 else gcs_component - 1
+        self._pacer = M.MAVLink(None, srcSystem=gcs_system, srcComponent=self._pacer_component)
+        self._decoder = M.MAVLink(None)
+
+    def _send(self, frame: bytes) -> None:
+        self.sock.sendto(frame, self.fc)
+
+    def _heartbeat(self) -> None:
+        msg = M.MAVLink_heartbeat_message(
+            M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
+        )
+        self._send(msg.pack(self._gcs))
+
+    def _request_pacing(self) -> None:
+        msg = M.MAVLink_command_long_message(
+            SYSTEM_ID,
+            COMPONENT_ID,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            float(self.pacing_message),
+            float(PACING_INTERVAL_US),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+        self._send(msg.pack(self._pacer))
+
+    def _receive(self, data: bytes) -> None:
+        for msg_id, frame in _frames(data):
+            if msg_id in _TIMED_MESSAGES:
+                payload = frame[10 : 10 + frame[1]] + b"\0\0\0\0"
+                self.vehicle_time_us = max(self.vehicle_time_us, int.from_bytes(payload[:4], "little") * 1000)
+            elif msg_id in (M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT):
+                try:
+                    msg = self._decoder.decode(bytearray(frame))
+                except Exception:
+                    continue
+                if msg_id == M.MAVLINK_MSG_ID_STATUSTEXT:
+                    self.texts.append(msg.text)
+                elif msg.target_component == self._pacer_component:
+                    self.pacing_acked = msg.result
+                else:
+                    self.acks[(msg.command, msg.result)] += 1
+
+    def run(self, end_us: int, stack: Stack, wall_budget_s: float) -> str | None:
+        """Replay until every datagram is sent and the vehicle reached ``end_us``; None, or
+        why the run failed."""
+        progress = progress_printer(end_us * 1e-6, unit="vehicle s")
+        self.sock.settimeout(0.05)
+        start = time.monotonic()
+        next_heartbeat = next_pacing = start
+        heard = False
+        while True:
+            now = time.monotonic()
+            if now - start > wall_budget_s:
+                return (
+                    f"timed out after {wall_budget_s:.0f} s wall time at vehicle time "
+                    f"{max(self.vehicle_time_us, 0) * 1e-6:.3f} s"
+                )
+            if heard and now >= next_heartbeat:
+                self._heartbeat()
+                next_heartbeat += HEARTBEAT_PERIOD_S
+            if heard and self.pacing_message is not None and self.pacing_acked is None and now >= next_pacing:
+                self._request_pacing()
+                next_pacing = now + PACING_RETRY_S
+            failed = stack.failed()
+            if failed:
+                return "; ".join(failed)
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            heard = True
+            self._receive(data)
+            while self.sent < len(self.datagrams) and (self.datagrams[self.sent][0] <= self.vehicle_time_us):
+                self._send(self.datagrams[self.sent][1])
+                self.sent += 1
+            if progress is not None and self.vehicle_time_us >= 0:
+                progress(self.vehicle_time_us * 1e-6)
+            if self.sent == len(self.datagrams) and self.vehicle_time_us >= end_us:
+                if progress is not None:
+                    print(file=sys.stderr)
+                return None
+
+
+def _pacing_message(datagrams: Sequence[tuple[int, bytes]]) -> int | None:
+    """The first of :data:`PACING_CANDIDATES` whose interval the logged commands leave alone."""
+    mav = M.MAVLink(None)
+    touched = set()
+    for _, data in datagrams:
+        for msg_id, frame in _frames(data):
+            if msg_id in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
+                try:
+                    msg = mav.decode(bytearray(frame))
+                except Exception:
+                    continue
+                if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    touched.add(int(msg.param1))
+    return next((m for m in PACING_CANDIDATES if m not in touched), None)
+
+
+def _gcs_ids(datagrams: Sequence[tuple[int, bytes]]) -> tuple[int, int]:
+    for _, data in datagrams:
+        frames = _frames(data)
+        if frames:
+            frame = frames[0][1]
+            return frame[5], frame[6]
+    return 255, 190  # MAVProxy-style defaults
+
+
+@dataclass(frozen=True)
+class TrajectoryDifference:
+    """Closed loop against the log, at the control steps both have.
+
+    Attributes:
+        steps: number of steps compared; t0_s, t1_s: their time span (vehicle s).
+        position: ‖P_new − P_log‖ (m, ENU).
+        attitude: rotation angle between Q_new and Q_log (rad).
+    """
+
+    steps: int
+    t0_s: float
+    t1_s: float
+    position: Extreme
+    attitude: Extreme
+
+
+def compare_trajectories(original: StepTable, new: StepTable) -> TrajectoryDifference:
+    a, b = aligned(original, new)
+    if len(a) == 0:
+        nan = Extreme(float("nan"), float("nan"), float("nan"))
+        return TrajectoryDifference(0, float("nan"), float("nan"), nan, nan)
+    dp = np.linalg.norm(b.position() - a.position(), axis=1)
+    da = attitude_angle(quaternion_error(b.attitude(), a.attitude()))
+    return TrajectoryDifference(
+        len(a), float(a.t_s[0]), float(a.t_s[-1]), Extreme.of(a.t_s, dp), Extreme.of(a.t_s, da)
+    )
+
+
+def plot_trajectory_comparison(original: StepTable, new: StepTable, path: Path, title: str) -> Path:
+    """Position and attitude, log (solid) against closed loop (dashed), and their differences."""
+    a, b = aligned(original, new)
+    modes = mode_intervals(a)
+    dp = np.linalg.norm(b.position() - a.position(), axis=1)
+    da = attitude_angle(quaternion_error(b.attitude(), a.attitude()))
+    stride = plot_stride(len(a))
+    a, b, dp, da = a.subset(stride), b.subset(stride), dp[stride], da[stride]
+    t = a.t_s
+    fig, axes = plt.subplots(5, 2, figsize=(14, 13), sharex=True)
+    labels = ("log", "closed loop")
+    qa = same_hemisphere(a.attitude(), a.attitude_ref())
+    qb = same_hemisphere(b.attitude(), qa)
+    for i, (name, unit) in enumerate((("X east", "m"), ("Y north", "m"), ("Z up", "m"))):
+        _overlay(
+            axes[i, 0],
+            t,
+            a.position()[:, i : i + 1],
+            b.position()[:, i : i + 1],
+            (name.split()[0],),
+            f"{name} [{unit}]",
+            labels,
+        )
+    for i in range(4):
+        _overlay(axes[i, 1], t, qa[:, i : i + 1], qb[:, i : i + 1], (f"q{i}",), f"q{i} [-]", labels)
+    _difference(axes[3, 0], t, dp[:, None], ("|ΔP|",), "|P_new - P_log| [m]")
+    _difference(axes[4, 1], t, da[:, None], ("Δθ",), "attitude difference [rad]")
+    _difference(axes[4, 0], t, b.position() - a.position(), ("ΔX", "ΔY", "ΔZ"), "P_new - P_log (ENU) [m]")
+    axes[0, 0].set_title("position P (ENU)")
+    axes[0, 1].set_title("attitude Q (body FLU → ENU)")
+    for ax in axes[-1]:
+        ax.set_xlabel(TIME_LABEL)
+    fig.suptitle(title)
+    shade_modes(fig, modes)
+    return save_figure(fig, path, legend_space=True)
+
+
+def _mode_sequence(log: FlightLog) -> list[str]:
+    out = []
+    for rec in log.of(Kind.EVENT):
+        event = json.loads(rec.payload)
+        if event.get("type") == "mode":
+            failsafe = f" (failsafe: {event['failsafe']})" if event.get("failsafe") else ""
+            out.append(f"{event.get('mode')}{failsafe}")
+    return out
+
+
+def _delivery_lags(datagrams: Sequence[tuple[int, bytes]], new: FlightLog) -> list[int]:
+    """Control steps between the original and the new consumption of each replayed datagram."""
+    pending: dict[bytes, deque[int]] = {}
+    for t_us, data in datagrams:
+        pending.setdefault(data, deque()).append(t_us)
+    lags = []
+    for rec in new.of(Kind.GCS_IN):
+        _, data = unpack_address(rec.payload)
+        queue = pending.get(data)
+        if queue:
+            lags.append(round((rec.time_us - queue.popleft()) / 1000))
+    return lags
+
+
+def _fail(text: str) -> int:
+    print(f"fofro log replay --closed-loop: {text}", file=sys.stderr)
+    return EXIT_FAILED
+
+
+def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | None = None) -> int:
+    """Fly the log's GCS command stream again against the simulator with ``overrides`` and
+    compare the trajectories (see the module docstring). Writes the new FC's log, its
+    parameter file and a comparison PNG into ``out_dir`` (default ``<log stem>-closedloop/``
+    next to the log), prints the RMS / max position and attitude differences, and returns 0,
+    or 1 if the run failed (a part died, it timed out, or the FC refused commands the
+    original accepted)."""
+    original = step_table(log.records)
+    if len(original) == 0:
+        return _fail(f"{log.path}: no control-step records: no initial state to start from")
+    out_dir = out_dir or default_out_dir(log, "closedloop")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = log.metadata
+    params = _parameters(log, overrides).as_dict()  # the logged start values, overridden
+    params_file = out_dir / PARAMS_FILE
+    params_file.write_text("".join(f"{name} {value!r}\n" for name, value in params.items()))
+    fc_args = ["--params", str(params_file)]
+    sim_args: list[str] = []
+    airframe = airframe_mod.from_mapping(meta["airframe"], source=f"{log.path} metadata")  # type: ignore[arg-type]
+    if airframe.to_dict() != airframe_mod.paper().to_dict():
+        af_file = out_dir / AIRFRAME_FILE
+        af_file.write_text(_toml(airframe.to_dict()))
+        fc_args += ["--airframe", str(af_file)]
+        sim_args += ["--airframe", str(af_file)]
+    origin = (meta.get("config") or {}).get("origin")  # type: ignore[union-attr]
+    if origin:
+        fc_args += ["--origin", ",".join(repr(float(v)) for v in origin)]
+    start = sim_start(tuple(original.values[0, -13:]), airframe)
+    sim_args += start.args
+
+    datagrams = [(r.time_us, unpack_address(r.payload)[1]) for r in log.of(Kind.GCS_IN)]
+    end_us = round(original.t_s[-1] * 1e6)
+    log_dir = Path(tempfile.mkdtemp(prefix=".fc-log-", dir=out_dir))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    wall_start = time.monotonic()
+    try:
+        sock.bind(("127.0.0.1", 0))
+        stack = Stack(
+            speed="max",
+            scenario=start.scenario,
+            gcs_outputs=(f"127.0.0.1:{sock.getsockname()[1]}",),
+            log_dir=str(log_dir),
+            extra_sim_args=sim_args,
+            extra_fc_args=fc_args,
+        )
+        replayer = GcsReplayer(
+            sock,
+            ("127.0.0.1", stack.gcs_bind_port),
+            datagrams,
+            *_gcs_ids(datagrams),
+            pacing_message=_pacing_message(datagrams),
+        )
+        stack.start()
+        try:
+            budget_s = WALL_BUDGET_BASE_S + WALL_BUDGET_PER_VEHICLE_S * end_us * 1e-6
+            failure = replayer.run(end_us, stack, budget_s)
+        finally:
+            problems = stack.failed()
+            codes = stack.stop()
+    finally:
+        sock.close()
+    wall_s = time.monotonic() - wall_start
+    new_logs = sorted(log_dir.glob("*.mcap"))
+    new_path = out_dir / f"{log.path.stem}-closedloop.mcap"
+    if new_logs:
+        shutil.move(str(new_logs[-1]), new_path)
+    shutil.rmtree(log_dir, ignore_errors=True)
+    if failure is None and problems:
+        failure = "; ".join(problems)
+    if failure is None and any(c not in (0, -signal.SIGTERM) for c in codes.values()):
+        failure = f"unclean exit of the stack: {codes}"
+    if failure is not None:
+        return _fail(f"the run failed: {failure}")
+    if not new_logs:
+        return _fail("the FC wrote no flight log")
+    new = read_log(new_path)
+    refused = replayer.acks - _command_acks(log)
+    refused = Counter({k: n for k, n in refused.items() if k[1] not in _ACCEPTED})
+    new_table = step_table(new.records)
+    diff = compare_trajectories(original, new_table)
+    title = f"closed loop: parameters {_overrides_text(overrides)}"
+    png = (
+        plot_trajectory_comparison(original, new_table, out_dir / CLOSED_LOOP_PNG, title)
+        if diff.steps
+        else None
+    )
+
+    print(f"closed-loop log: {new_path}")
+    print(f"comparison plot: {png or 'none (no common control steps)'}")
+    print(f"parameter file: {params_file} (changed: {_overrides_text(overrides)})")
+    sim_options = ("--scenario", start.scenario) if start.scenario else start.args
+    print(f"sim start: {' '.join(sim_options)} ({start.reason})")
+    lags = _delivery_lags(datagrams, new)
+    lag_text = (
+        f", delivery lag vs log: {sum(1 for x in lags if x == 0)} on the logged step, "
+        f"median {np.median(lags):g}, max {max(lags)} steps"
+        if lags
+        else ""
+    )
+    pacing = "1 ms" if replayer.pacing_acked in _ACCEPTED else "telemetry default (1 kHz request refused)"
+    print(f"GCS datagrams: {replayer.sent} of {len(datagrams)} sent, paced to {pacing}{lag_text}")
+    print(f"compared {diff.steps} steps, t = {diff.t0_s:.3f} .. {diff.t1_s:.3f} s ({wall_s:.1f} s wall)")
+    p, a = diff.position, diff.attitude
+    print(f"position difference: RMS {p.rms:.6g} m, max {p.max_abs:.6g} m at t = {p.time_s:.3f} s")
+    print(f"attitude difference: RMS {a.rms:.6g} rad, max {a.max_abs:.6g} rad at t = {a.time_s:.3f} s")
+    modes_log, modes_new = _mode_sequence(log), _mode_sequence(new)
+    if modes_log == modes_new:
+        print(f"modes: {' → '.join(modes_new) or 'none'} (as in the log)")
+    else:
+        print(f"modes differ: log {' → '.join(modes_log)}; closed loop {' → '.join(modes_new)}")
+    if refused:
+        what = ", ".join(f"command {c} result {r} ×{n}" for (c, r), n in refused.items())
+        return _fail(f"the FC refused commands the original flight had accepted: {what}")
+    return EXIT_OK
