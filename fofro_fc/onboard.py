@@ -386,7 +386,8 @@ class Onboard:
         """PING protocol: a request (target 0) is answered with its time and sequence."""
         if msg.target_system == 0 and msg.target_component == 0:
             self._send_gcs(
-                M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), addr
+                M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
+                addr,
             )
 
     def _limits(self) -> Limits:
