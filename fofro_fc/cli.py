@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 from fofro_fc import __version__
-from fofro_fc.cliutil import EXIT_INTERRUPTED, EXIT_USAGE, CliError
+from fofro_fc.cliutil import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, CliError
 
 COMMAND_MODULES = (
     "fofro_fc.commands",
@@ -46,6 +47,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # stdout went away (`fofro log info FILE | head`): not an error worth a traceback.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -8,6 +8,8 @@ only, so it works on truncated files and says how much was recovered.
 from __future__ import annotations
 
 import json
+import os
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import TextIO
@@ -169,7 +171,8 @@ def format_info(log: FlightLog) -> str:
         field("Duration", "no records")
     if log.truncated:
         field("Status", "TRUNCATED or damaged file, read best-effort")
-        field("  stopped at", log.truncated)
+        reason = log.truncated.strip().rstrip(":")
+        field("  stopped at", "unexpected end of file (cut short)" if reason == "EndOfFile" else reason)
         last = f", up to t = {span[1]:.3f} s" if span else ""
         field("  recovered", f"{sum(log.topics.values())} messages, {len(log.records)} records{last}")
     else:
@@ -221,7 +224,14 @@ def format_info(log: FlightLog) -> str:
 
 
 def print_info(log: FlightLog, out: TextIO | None = None) -> None:
-    """Print :func:`format_info` on ``out`` (default stdout)."""
-    import sys
-
-    print(format_info(log), file=out or sys.stdout)
+    """Print :func:`format_info` on ``out`` (default stdout). A closed stdout pipe (``| head``)
+    ends the output quietly."""
+    if out is not None:
+        print(format_info(log), file=out)
+        return
+    try:
+        print(format_info(log))
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Python's documented idiom: point stdout at /dev/null so the exit-time flush is quiet.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -28,10 +28,11 @@ from pathlib import Path
 from typing import BinaryIO
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from fofro_fc import __version__
 from fofro_fc.frames import scalar_last
 from fofro_fc.modes import FlightMode
 from logs.records import (
@@ -45,6 +46,7 @@ from logs.records import (
 )  # fmt: skip
 
 _DOUBLE = struct.Struct("<d")
+WRITER_LIBRARY = "fofro logs"
 CHUNK_BYTES = 256 * 1024  # at 1× real time about 0.2 s of log per chunk
 FOXGLOVE_PERIOD_STEPS = 20  # 50 Hz at 1 kHz
 MAVLINK_SCHEMA = "mavlink.v2.common"
@@ -121,7 +123,7 @@ class McapLogWriter:
     def __init__(self, output: str | Path | BinaryIO, chunk_bytes: int = CHUNK_BYTES) -> None:
         self._file = open(output, "wb") if isinstance(output, str | Path) else output  # noqa: SIM115
         self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="fofro logs.mcap_log")
+        self._writer.start(profile="", library=f"{WRITER_LIBRARY} {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._metadata: dict[str, object] | None = None
@@ -329,9 +331,12 @@ def read_log(path: str | Path) -> FlightLog:
         fh.seek(0)
         log = FlightLog(path, {})
         channels: dict[int, str] = {}
+        ours = False
         try:
             for record in StreamReader(fh, validate_crcs=True).records:
-                if isinstance(record, Channel):
+                if isinstance(record, Header):
+                    ours = record.library.startswith(WRITER_LIBRARY)
+                elif isinstance(record, Channel):
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id, "?")
@@ -344,13 +349,25 @@ def read_log(path: str | Path) -> FlightLog:
                 elif isinstance(record, Schema):
                     continue
         except (McapError, EOFError, ValueError, KeyError, struct.error, OSError) as exc:
-            log.truncated = f"{type(exc).__name__}: {exc}"
+            log.truncated = _damage(exc)
+    if not log.metadata and ours and log.truncated:
+        return log  # our file, cut before its metadata: nothing to recover, but say so
     if not log.metadata:
         raise LogFormatError(
             f"{path}: an MCAP file, but not a FOFRO flight log (no 'fofro' metadata)"
             + (f"; reading stopped early: {log.truncated}" if log.truncated else "")
         )
     return log
+
+
+def _damage(exc: Exception) -> str:
+    """Why reading stopped, in words."""
+    text = f"{type(exc).__name__}: {exc}".rstrip(": ")
+    if isinstance(exc, EOFError | struct.error) or "EndOfFile" in text:
+        return f"the file ends in the middle of a record ({text})"
+    if "crc" in text.lower():
+        return f"a checksum does not match: corrupt data ({text})"
+    return text
 
 
 def _maybe_json(text: str) -> object:

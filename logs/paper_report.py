@@ -13,7 +13,6 @@ import numpy as np
 
 from fofro_fc.quaternion import Quat, to_dcm
 from logs.plot import (
-    attitude_angle,
     figure_control,
     figure_rotor_speeds,
     figure_tracking_errors,
@@ -44,7 +43,9 @@ def summary(run: PaperRun) -> dict[str, object]:
     """Tracking and effort figures of a run (errors against the smoothed references)."""
     t = run.column("t")
     pos_err = np.linalg.norm(run.table[:, 1:4] - run.table[:, 4:7], axis=1)
-    att_err = attitude_angle(quaternion_errors(run))
+    qe = quaternion_errors(run)
+    # 2·acos q0e as published in summary.json (logs.plot.attitude_angle is the norm-robust form).
+    att_err = 2.0 * np.arccos(np.clip(qe[:, 0], -1.0, 1.0))
     omega = run.table[:, COLUMNS.index("Omega1") :]
     force = run.table[:, COLUMNS.index("Fx") : COLUMNS.index("Fx") + 3]
     torque = run.table[:, COLUMNS.index("Mx") : COLUMNS.index("Mx") + 3]

@@ -166,8 +166,11 @@ def quaternion_error(q: np.ndarray, q_d: np.ndarray) -> np.ndarray:
 
 
 def attitude_angle(qe: np.ndarray) -> np.ndarray:
-    """Rotation angle of error quaternions, 2·acos|q0e| (rad), shape (n,)."""
-    return 2.0 * np.arccos(np.clip(np.abs(qe[:, 0]), -1.0, 1.0))
+    """Rotation angle of error quaternions (rad), shape (n,): 2·acos|q0e| for a unit Q_e,
+    computed as 2·atan2(‖(q1e, q2e, q3e)‖, |q0e|), which is exact for small angles and
+    insensitive to the norm (logged states carry float32 quaternions, whose |Q|² ≠ 1 would
+    put a 5e-4 rad floor under 2·acos q0e)."""
+    return 2.0 * np.arctan2(np.linalg.norm(qe[:, 1:4], axis=1), np.abs(qe[:, 0]))
 
 
 @dataclass(frozen=True)

@@ -11,14 +11,18 @@ and a PNG of original against replayed outputs.
 simulator, with the changed parameters, and the trajectories are compared. The simulator starts
 in lockstep at speed ``max`` from the logged initial state (see :func:`sim_start` for the rule);
 the FC gets every logged start parameter, overridden, in a parameter file, and writes its own
-log, whose per-step records give the new trajectory. Each logged GCS datagram is sent once the
-new run's vehicle time (from telemetry) reaches its logged time (the log tags a datagram with
-the last control step before it was handled, so one sent on step k's telemetry is tagged k
-again when it arrives within the step; the printed delivery lag measures this). To pace at
-1 ms resolution
-the replayer asks the FC for one telemetry message at 1 kHz (:data:`PACING_INTERVAL_US`), from
-its own MAVLink component so that the logged commands and their acknowledgements are unchanged.
-It also sends a GCS HEARTBEAT every wall-clock second (the GCS-loss failsafe is in wall time
+log, whose per-step records give the new trajectory.
+
+Pacing: each logged GCS datagram is delivered at the control step that consumed it in the
+original flight, exactly. The replayer relays the FC ↔ simulator link (the FC's ``--sim``
+points at the relay), so the new run's vehicle time is the ``time_usec`` of the ODOMETRY being
+relayed. Before it forwards the state that runs step n, it sends the FC every logged datagram
+tagged with step ≤ n; the FC reads its GCS socket before the simulator's in each pass, so they
+take effect at step n as they did. (Pacing on telemetry instead, i.e. sending once a
+LOCAL_POSITION_NED stamp reaches the logged time, lagged by up to 40 steps at speed ``max`` on
+a loaded 2-core machine: a listener's wall-clock latency is multiplied by the speed-up.) The
+FC's telemetry goes to the replayer's GCS socket, which collects COMMAND_ACK and STATUSTEXT
+and sends a GCS HEARTBEAT every wall-clock second (the GCS-loss failsafe counts wall time
 too); the logged heartbeats are replayed as well.
 """
 
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+import select
 import shutil
 import signal
 import socket
@@ -48,7 +53,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from fofro_fc import airframe as airframe_mod
 from fofro_fc.cliutil import EXIT_FAILED, EXIT_OK, progress_printer
 from fofro_fc.frames import enu_to_ned, quat_enu_flu_to_ned_frd
-from fofro_fc.onboard import COMPONENT_ID, SYSTEM_ID
 from fofro_fc.quaternion import to_euler321
 from fofro_fc.sitl import Stack
 from logs.mcap_log import McapLogWriter, read_log
@@ -77,18 +81,7 @@ PARAMS_FILE = "params.txt"
 AIRFRAME_FILE = "airframe.toml"
 
 # Closed loop -----------------------------------------------------------------------------
-PACING_INTERVAL_US = 1000  # 1 kHz telemetry for pacing
-PACING_CANDIDATES = (  # streamed messages whose payload starts with time_boot_ms (uint32)
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    M.MAVLINK_MSG_ID_ATTITUDE,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-)
-_TIMED_MESSAGES = frozenset(
-    {*PACING_CANDIDATES, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED}
-)
 HEARTBEAT_PERIOD_S = 1.0  # wall time
-PACING_RETRY_S = 0.2
 WALL_BUDGET_BASE_S = 30.0  # the run may take this long plus WALL_BUDGET_PER_VEHICLE_S per vehicle s
 WALL_BUDGET_PER_VEHICLE_S = 3.0
 # The sim-start rule (sim_start): "at rest" and "at the origin, level" thresholds.
@@ -348,136 +341,106 @@ def _frames(data: bytes) -> list[tuple[int, bytes]]:
     return out
 
 
-class GcsReplayer:
-    """Sends a log's GCS datagrams to a live FC at their logged vehicle times.
+def _odometry_time_us(data: bytes) -> int | None:
+    """``time_usec`` of the last ODOMETRY frame in a simulator datagram, or None."""
+    out = None
+    for msg_id, frame in _frames(data):
+        if msg_id == M.MAVLINK_MSG_ID_ODOMETRY:
+            out = int.from_bytes((frame[10 : 10 + frame[1]] + bytes(8))[:8], "little")
+    return out
+
+
+class CommandReplayer:
+    """Relays the FC ↔ simulator link and sends the log's GCS datagrams to the FC at the
+    control steps the original consumed them at (see the module docstring).
 
     Args:
-        sock: bound UDP socket; the FC sends its telemetry here.
-        fc_address: the FC's GCS link.
-        datagrams: (vehicle time µs at which the original FC consumed it, datagram), in order.
-        gcs_system, gcs_component: the logged ground station's MAVLink ids (its heartbeats).
+        gcs_sock: bound UDP socket the FC sends its telemetry to; the datagrams go out from it.
+        sim_sock: bound UDP socket the FC takes for the simulator.
+        fc_gcs: the FC's GCS link address.
+        sim: the simulator's address.
+        datagrams: (vehicle time µs of the state that ran the consuming step, datagram), in order.
+        gcs_system, gcs_component: the logged ground station's MAVLink ids (heartbeats are
+            sent as its system, component + 1).
     """
 
-    def __init__(
-        self,
-        sock: socket.socket,
-        fc_address: tuple[str, int],
-        datagrams: Sequence[tuple[int, bytes]],
-        gcs_system: int,
-        gcs_component: int,
-        pacing_message: int | None,
-    ) -> None:
-        self.sock = sock
-        self.fc = fc_address
+    def __init__(self, gcs_sock: socket.socket, sim_sock: socket.socket, fc_gcs: tuple[str, int],
+                 sim: tuple[str, int], datagrams: Sequence[tuple[int, bytes]], gcs_system: int,
+                 gcs_component: int) -> None:  # fmt: skip
+        self.gcs_sock, self.sim_sock = gcs_sock, sim_sock
+        self.fc_gcs, self.sim = fc_gcs, sim
+        self.fc_sim: tuple[str, int] | None = None  # where the FC's simulator link sends from
         self.datagrams = datagrams
         self.sent = 0
         self.vehicle_time_us = -1
         self.acks: Counter[tuple[int, int]] = Counter()
         self.texts: list[str] = []
-        self.pacing_message = pacing_message
-        self.pacing_acked: int | None = None  # MAV_RESULT of the pacing request
-        self._gcs = M.MAVLink(None, srcSystem=gcs_system, srcComponent=gcs_component)
-        self._pacer_component = gcs_component + 1 if gcs_component < 255 else gcs_component - 1
-        self._pacer = M.MAVLink(None, srcSystem=gcs_system, srcComponent=self._pacer_component)
+        # Own heartbeats from the next component id: never byte-equal to a logged heartbeat.
+        self._gcs = M.MAVLink(None, srcSystem=gcs_system, srcComponent=(gcs_component + 1) % 256)
         self._decoder = M.MAVLink(None)
-
-    def _send(self, frame: bytes) -> None:
-        self.sock.sendto(frame, self.fc)
 
     def _heartbeat(self) -> None:
         msg = M.MAVLink_heartbeat_message(
             M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
         )
-        self._send(msg.pack(self._gcs))
+        self.gcs_sock.sendto(msg.pack(self._gcs), self.fc_gcs)
 
-    def _request_pacing(self) -> None:
-        msg = M.MAVLink_command_long_message(
-            SYSTEM_ID,
-            COMPONENT_ID,
-            M.MAV_CMD_SET_MESSAGE_INTERVAL,
-            0,
-            float(self.pacing_message),
-            float(PACING_INTERVAL_US),
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        )
-        self._send(msg.pack(self._pacer))
-
-    def _receive(self, data: bytes) -> None:
+    def _telemetry(self, data: bytes) -> None:
         for msg_id, frame in _frames(data):
-            if msg_id in _TIMED_MESSAGES:
-                payload = frame[10 : 10 + frame[1]] + b"\0\0\0\0"
-                self.vehicle_time_us = max(self.vehicle_time_us, int.from_bytes(payload[:4], "little") * 1000)
-            elif msg_id in (M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT):
-                try:
-                    msg = self._decoder.decode(bytearray(frame))
-                except Exception:
-                    continue
-                if msg_id == M.MAVLINK_MSG_ID_STATUSTEXT:
-                    self.texts.append(msg.text)
-                elif msg.target_component == self._pacer_component:
-                    self.pacing_acked = msg.result
-                else:
-                    self.acks[(msg.command, msg.result)] += 1
+            if msg_id not in (M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT):
+                continue
+            try:
+                msg = self._decoder.decode(bytearray(frame))
+            except Exception:
+                continue
+            if msg_id == M.MAVLINK_MSG_ID_STATUSTEXT:
+                self.texts.append(msg.text)
+            else:
+                self.acks[(msg.command, msg.result)] += 1
+
+    def _relay(self, data: bytes, addr: tuple[str, int]) -> None:
+        if addr != self.sim:
+            self.fc_sim = addr
+            self.sim_sock.sendto(data, self.sim)
+            return
+        t_us = _odometry_time_us(data)
+        if t_us is not None:
+            self.vehicle_time_us = max(self.vehicle_time_us, t_us)
+            while self.sent < len(self.datagrams) and self.datagrams[self.sent][0] <= t_us:
+                self.gcs_sock.sendto(self.datagrams[self.sent][1], self.fc_gcs)
+                self.sent += 1
+        if self.fc_sim is not None:
+            self.sim_sock.sendto(data, self.fc_sim)
 
     def run(self, end_us: int, stack: Stack, wall_budget_s: float) -> str | None:
-        """Replay until every datagram is sent and the vehicle reached ``end_us``; None, or
-        why the run failed."""
+        """Relay and replay until every datagram is sent and the simulator reached ``end_us``;
+        None, or why the run failed."""
         progress = progress_printer(end_us * 1e-6, unit="vehicle s")
-        self.sock.settimeout(0.05)
         start = time.monotonic()
-        next_heartbeat = next_pacing = start
-        heard = False
-        while True:
+        next_heartbeat = start
+        shown = -1.0
+        while self.sent < len(self.datagrams) or self.vehicle_time_us < end_us:
             now = time.monotonic()
             if now - start > wall_budget_s:
-                return (
-                    f"timed out after {wall_budget_s:.0f} s wall time at vehicle time "
-                    f"{max(self.vehicle_time_us, 0) * 1e-6:.3f} s"
-                )
-            if heard and now >= next_heartbeat:
+                t = max(self.vehicle_time_us, 0) * 1e-6
+                return f"timed out after {wall_budget_s:.0f} s wall time at vehicle time {t:.3f} s"
+            if now >= next_heartbeat and self.fc_sim is not None:
                 self._heartbeat()
                 next_heartbeat += HEARTBEAT_PERIOD_S
-            if heard and self.pacing_message is not None and self.pacing_acked is None and now >= next_pacing:
-                self._request_pacing()
-                next_pacing = now + PACING_RETRY_S
             failed = stack.failed()
             if failed:
                 return "; ".join(failed)
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            heard = True
-            self._receive(data)
-            while self.sent < len(self.datagrams) and (self.datagrams[self.sent][0] <= self.vehicle_time_us):
-                self._send(self.datagrams[self.sent][1])
-                self.sent += 1
-            if progress is not None and self.vehicle_time_us >= 0:
-                progress(self.vehicle_time_us * 1e-6)
-            if self.sent == len(self.datagrams) and self.vehicle_time_us >= end_us:
-                if progress is not None:
-                    print(file=sys.stderr)
-                return None
-
-
-def _pacing_message(datagrams: Sequence[tuple[int, bytes]]) -> int | None:
-    """The first of :data:`PACING_CANDIDATES` whose interval the logged commands leave alone."""
-    mav = M.MAVLink(None)
-    touched = set()
-    for _, data in datagrams:
-        for msg_id, frame in _frames(data):
-            if msg_id in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
-                try:
-                    msg = mav.decode(bytearray(frame))
-                except Exception:
-                    continue
-                if msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
-                    touched.add(int(msg.param1))
-    return next((m for m in PACING_CANDIDATES if m not in touched), None)
+            readable, _, _ = select.select([self.sim_sock, self.gcs_sock], [], [], 0.05)
+            if self.sim_sock in readable:
+                self._relay(*self.sim_sock.recvfrom(65535))
+            if self.gcs_sock in readable:
+                self._telemetry(self.gcs_sock.recvfrom(65535)[0])
+            if progress is not None and self.vehicle_time_us * 1e-6 >= shown + 0.1:
+                shown = self.vehicle_time_us * 1e-6
+                progress(shown)
+        if progress is not None:
+            print(file=sys.stderr)
+        return None
 
 
 def _gcs_ids(datagrams: Sequence[tuple[int, bytes]]) -> tuple[int, int]:
@@ -504,6 +467,7 @@ class TrajectoryDifference:
     t1_s: float
     position: Extreme
     attitude: Extreme
+    identical: bool = False  # every state field (X..wz) equal bit for bit
 
 
 def compare_trajectories(original: StepTable, new: StepTable) -> TrajectoryDifference:
@@ -513,8 +477,9 @@ def compare_trajectories(original: StepTable, new: StepTable) -> TrajectoryDiffe
         return TrajectoryDifference(0, float("nan"), float("nan"), nan, nan)
     dp = np.linalg.norm(b.position() - a.position(), axis=1)
     da = attitude_angle(quaternion_error(b.attitude(), a.attitude()))
+    same = bool(np.array_equal(a.values[:, -13:], b.values[:, -13:]))
     return TrajectoryDifference(
-        len(a), float(a.t_s[0]), float(a.t_s[-1]), Extreme.of(a.t_s, dp), Extreme.of(a.t_s, da)
+        len(a), float(a.t_s[0]), float(a.t_s[-1]), Extreme.of(a.t_s, dp), Extreme.of(a.t_s, da), same
     )
 
 
@@ -565,17 +530,28 @@ def _mode_sequence(log: FlightLog) -> list[str]:
     return out
 
 
-def _delivery_lags(datagrams: Sequence[tuple[int, bytes]], new: FlightLog) -> list[int]:
-    """Control steps between the original and the new consumption of each replayed datagram."""
+def due_datagrams(log: FlightLog) -> list[tuple[int, bytes]]:
+    """The logged GCS datagrams, each with the vehicle time (µs) of the state that ran the
+    control step it is tagged with (beyond the last STEP record: 1 ms per step)."""
+    step_time = {r.step: r.time_us for r in log.of(Kind.STEP)}
+    last_step = max(step_time, default=0)
+    last_us = step_time.get(last_step, 0)
+    return [
+        (step_time.get(r.step, last_us + 1000 * (r.step - last_step)), unpack_address(r.payload)[1])
+        for r in log.of(Kind.GCS_IN)
+    ]
+
+
+def delivery_lags(original: FlightLog, new: FlightLog) -> list[int]:
+    """Per replayed datagram, the step it was consumed at in ``new`` less the logged one."""
     pending: dict[bytes, deque[int]] = {}
-    for t_us, data in datagrams:
-        pending.setdefault(data, deque()).append(t_us)
+    for rec in original.of(Kind.GCS_IN):
+        pending.setdefault(unpack_address(rec.payload)[1], deque()).append(rec.step)
     lags = []
     for rec in new.of(Kind.GCS_IN):
-        _, data = unpack_address(rec.payload)
-        queue = pending.get(data)
+        queue = pending.get(unpack_address(rec.payload)[1])
         if queue:
-            lags.append(round((rec.time_us - queue.popleft()) / 1000))
+            lags.append(rec.step - queue.popleft())
     return lags
 
 
@@ -614,27 +590,32 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
     start = sim_start(tuple(original.values[0, -13:]), airframe)
     sim_args += start.args
 
-    datagrams = [(r.time_us, unpack_address(r.payload)[1]) for r in log.of(Kind.GCS_IN)]
+    datagrams = due_datagrams(log)
     end_us = round(original.t_s[-1] * 1e6)
     log_dir = Path(tempfile.mkdtemp(prefix=".fc-log-", dir=out_dir))
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sim_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     wall_start = time.monotonic()
     try:
-        sock.bind(("127.0.0.1", 0))
+        gcs_sock.bind(("127.0.0.1", 0))
+        sim_sock.bind(("127.0.0.1", 0))
+        # The FC's simulator link goes to the relay: a second --sim wins (argparse keeps the last).
+        fc_args += ["--sim", f"127.0.0.1:{sim_sock.getsockname()[1]}"]
         stack = Stack(
             speed="max",
             scenario=start.scenario,
-            gcs_outputs=(f"127.0.0.1:{sock.getsockname()[1]}",),
+            gcs_outputs=(f"127.0.0.1:{gcs_sock.getsockname()[1]}",),
             log_dir=str(log_dir),
             extra_sim_args=sim_args,
             extra_fc_args=fc_args,
         )
-        replayer = GcsReplayer(
-            sock,
+        replayer = CommandReplayer(
+            gcs_sock,
+            sim_sock,
             ("127.0.0.1", stack.gcs_bind_port),
+            ("127.0.0.1", stack.sim_port),
             datagrams,
             *_gcs_ids(datagrams),
-            pacing_message=_pacing_message(datagrams),
         )
         stack.start()
         try:
@@ -644,7 +625,8 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
             problems = stack.failed()
             codes = stack.stop()
     finally:
-        sock.close()
+        gcs_sock.close()
+        sim_sock.close()
     wall_s = time.monotonic() - wall_start
     new_logs = sorted(log_dir.glob("*.mcap"))
     new_path = out_dir / f"{log.path.stem}-closedloop.mcap"
@@ -676,19 +658,16 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
     print(f"parameter file: {params_file} (changed: {_overrides_text(overrides)})")
     sim_options = ("--scenario", start.scenario) if start.scenario else start.args
     print(f"sim start: {' '.join(sim_options)} ({start.reason})")
-    lags = _delivery_lags(datagrams, new)
-    lag_text = (
-        f", delivery lag vs log: {sum(1 for x in lags if x == 0)} on the logged step, "
-        f"median {np.median(lags):g}, max {max(lags)} steps"
-        if lags
-        else ""
-    )
-    pacing = "1 ms" if replayer.pacing_acked in _ACCEPTED else "telemetry default (1 kHz request refused)"
-    print(f"GCS datagrams: {replayer.sent} of {len(datagrams)} sent, paced to {pacing}{lag_text}")
+    lags = delivery_lags(log, new)
+    on_step = sum(1 for x in lags if x == 0)
+    lag_text = f"; {on_step} consumed at the logged step, max lag {max(lags, key=abs)} steps" if lags else ""
+    print(f"GCS datagrams: {replayer.sent} of {len(datagrams)} sent{lag_text}")
     print(f"compared {diff.steps} steps, t = {diff.t0_s:.3f} .. {diff.t1_s:.3f} s ({wall_s:.1f} s wall)")
     p, a = diff.position, diff.attitude
     print(f"position difference: RMS {p.rms:.6g} m, max {p.max_abs:.6g} m at t = {p.time_s:.3f} s")
     print(f"attitude difference: RMS {a.rms:.6g} rad, max {a.max_abs:.6g} rad at t = {a.time_s:.3f} s")
+    if diff.identical:
+        print("the closed loop reproduced every logged state (X..wz) bit for bit")
     modes_log, modes_new = _mode_sequence(log), _mode_sequence(new)
     if modes_log == modes_new:
         print(f"modes: {' → '.join(modes_new) or 'none'} (as in the log)")

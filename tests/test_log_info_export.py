@@ -48,9 +48,14 @@ def write_log(path: Path, events: list[tuple[int, dict[str, object]]], steps: in
     """A small FOFRO log written by the real writer: metadata, ``steps`` control steps at 1 kHz,
     and the given events at (step, event)."""
     writer = McapLogWriter(path)
-    meta = {"package": "fofro", "version": "9.9", "git_revision": "abc123",
-            "airframe": {"name": "test-frame", "mass_kg": 1.5},
-            "parameters": {"ATT_C": 7.0, "COM_DL_LOSS_T": 1.0}, "started_utc": "2026-01-01T00:00:00+00:00"}  # fmt: skip
+    meta = {
+        "package": "fofro",
+        "version": "9.9",
+        "git_revision": "abc123",
+        "airframe": {"name": "test-frame", "mass_kg": 1.5},
+        "parameters": {"ATT_C": 7.0, "COM_DL_LOSS_T": 1.0},
+        "started_utc": "2026-01-01T00:00:00+00:00",
+    }
     writer.write(Kind.META, 0, 0, encode_json(meta))
     pending = sorted(events, key=lambda e: e[0])
     for step in range(steps):
@@ -83,14 +88,26 @@ def test_info_of_a_real_flight(short_flight_log: Path, capsys: pytest.CaptureFix
 
 
 def test_info_lists_failsafes_and_parameter_changes(tmp_path: Path) -> None:
-    log = read_log(write_log(tmp_path / "f.mcap", [
-        (1, {"type": "mode", "mode": "HOLD", "armed": True, "failsafe": None}),
-        (10, {"type": "param", "name": "ATT_C", "value": 8.5}),
-        (20, {"type": "param", "name": "ATT_C", "value": 8.5}),  # no change: not listed
-        (30, {"type": "statustext", "severity": 4, "text": "failsafe: GCS heartbeat lost for 1 s, HOLD"}),
-        (40, {"type": "mode", "mode": "HOLD", "armed": True, "failsafe": "simulator link lost"}),
-        (50, {"type": "param", "name": "NEW_P", "value": 2.0}),
-    ]))  # fmt: skip
+    log = read_log(
+        write_log(
+            tmp_path / "f.mcap",
+            [
+                (1, {"type": "mode", "mode": "HOLD", "armed": True, "failsafe": None}),
+                (10, {"type": "param", "name": "ATT_C", "value": 8.5}),
+                (20, {"type": "param", "name": "ATT_C", "value": 8.5}),  # no change: not listed
+                (
+                    30,
+                    {
+                        "type": "statustext",
+                        "severity": 4,
+                        "text": "failsafe: GCS heartbeat lost for 1 s, HOLD",
+                    },
+                ),
+                (40, {"type": "mode", "mode": "HOLD", "armed": True, "failsafe": "simulator link lost"}),
+                (50, {"type": "param", "name": "NEW_P", "value": 2.0}),
+            ],
+        )
+    )
     text = format_info(log)
     changes = text.split("Parameters changed:")[1]
     assert "ATT_C" in changes and "7" in changes and "8.5" in changes
@@ -147,7 +164,7 @@ def test_tlog_round_trips_through_pymavlink(flight: FlightLog, tlog: Path) -> No
     for (stamp, _, _), (time_us, _) in zip(got[::500], expected[::500], strict=True):
         assert stamp == pytest.approx((epoch + time_us) * 1e-6, abs=1e-6)
     # the standard framing: 8-byte big-endian µs stamp, then exactly one frame
-    head = tlog.read_bytes()[:8 + len(expected[0][1])]
+    head = tlog.read_bytes()[: 8 + len(expected[0][1])]
     assert struct.unpack(">Q", head[:8])[0] == epoch + expected[0][0]
     assert head[8:] == expected[0][1]
 
@@ -162,12 +179,18 @@ def _mavlogdump() -> list[str]:
 def test_mavlogdump_reads_the_tlog(flight: FlightLog, tlog: Path) -> None:
     types = sorted({mavlink.MAVLink(None).parse_buffer(f)[0].get_type() for _, f in logged_messages(flight)})
     assert {"HEARTBEAT", "ODOMETRY", "HIL_ACTUATOR_CONTROLS"} <= set(types)
-    shown = subprocess.run([*_mavlogdump(), "--show-types", str(tlog)],
-                           capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+    shown = subprocess.run(
+        [*_mavlogdump(), "--show-types", str(tlog)], capture_output=True, text=True, timeout=60, check=False
+    )
     assert shown.returncode == 0, shown.stderr
     assert sorted(shown.stdout.split()) == types
-    dumped = subprocess.run([*_mavlogdump(), "--types", "HEARTBEAT,STATUSTEXT", str(tlog)],
-                            capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+    dumped = subprocess.run(
+        [*_mavlogdump(), "--types", "HEARTBEAT,STATUSTEXT", str(tlog)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert dumped.returncode == 0, dumped.stderr
     assert "HEARTBEAT {type : 29" in dumped.stdout  # the FOFRO vehicle's heartbeat
     assert "mode OFFBOARD" in dumped.stdout
@@ -175,7 +198,7 @@ def test_mavlogdump_reads_the_tlog(flight: FlightLog, tlog: Path) -> None:
 
 # MAVProxy's mavplayback.py is a Tk GUI; this runs the real script headless with a stand-in
 # Tk whose after() callbacks run back to back, and captures what it would send on --out.
-_PLAYBACK_DRIVER = textwrap.dedent('''
+_PLAYBACK_DRIVER = textwrap.dedent("""
     import json, runpy, sys, types
     from collections import deque
 
@@ -214,12 +237,15 @@ _PLAYBACK_DRIVER = textwrap.dedent('''
         def write(self, buf): sent.append(bytes(buf).hex())
 
     real = mavutil.mavlink_connection
-    mavutil.mavlink_connection = lambda dev, *a, **k: Capture() if k.get("input", True) is False else real(dev, *a, **k)
+    def connection(dev, *a, **k):
+        return Capture() if k.get("input", True) is False else real(dev, *a, **k)
+
+    mavutil.mavlink_connection = connection
     mavutil.mavudp = lambda *a, **k: Capture()
     sys.argv = ["mavplayback.py", tlog]
     runpy.run_path(script, run_name="__main__")
     print("SENT " + json.dumps(sent))
-''')
+""")
 
 
 def test_mavproxy_mavplayback_plays_the_tlog(flight: FlightLog, tlog: Path, tmp_path: Path) -> None:
@@ -228,8 +254,14 @@ def test_mavproxy_mavplayback_plays_the_tlog(flight: FlightLog, tlog: Path, tmp_
         pytest.skip("MAVProxy's mavplayback.py is not installed")
     driver = tmp_path / "drive_mavplayback.py"
     driver.write_text(_PLAYBACK_DRIVER)
-    done = subprocess.run([sys.executable, str(driver), str(tlog), str(script)],
-                          capture_output=True, text=True, timeout=60, check=False, cwd=tmp_path)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, str(driver), str(tlog), str(script)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "Traceback" not in done.stderr
     sent = json.loads(done.stdout.split("SENT ", 1)[1])
@@ -239,8 +271,9 @@ def test_mavproxy_mavplayback_plays_the_tlog(flight: FlightLog, tlog: Path, tmp_
     assert "AP: mode OFFBOARD" in done.stdout  # its STATUSTEXT display
 
 
-def test_export_cli_defaults_next_to_the_log(short_flight_log: Path, tmp_path: Path,
-                                             capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_export_cli_defaults_next_to_the_log(
+    short_flight_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     copy = tmp_path / short_flight_log.name
     shutil.copy(short_flight_log, copy)
     assert main(["log", "export", str(copy), "--format", "tlog"]) == 0

@@ -60,9 +60,21 @@ def test_play_sends_every_gcs_frame_once_at_the_logged_pace(short_flight_log: Pa
     speed = 10.0
     rx = Receiver()
     try:
-        done = subprocess.run(fofro("log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}",
-                                    "--speed", str(speed)),
-                              capture_output=True, text=True, timeout=30, check=False)  # fmt: skip
+        done = subprocess.run(
+            fofro(
+                "log",
+                "play",
+                str(short_flight_log),
+                "--to",
+                f"udpout:127.0.0.1:{rx.port}",
+                "--speed",
+                str(speed),
+            ),
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        )
         time.sleep(0.2)
     finally:
         rx.close()
@@ -81,9 +93,13 @@ def test_progress_only_on_a_terminal(short_flight_log: Path) -> None:
     rx = Receiver()
     primary, secondary = os.openpty()
     try:
-        proc = subprocess.Popen(fofro("log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}",
-                                      "--speed", "20"),
-                                stdout=subprocess.PIPE, stderr=secondary)  # fmt: skip
+        proc = subprocess.Popen(
+            fofro(
+                "log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}", "--speed", "20"
+            ),
+            stdout=subprocess.PIPE,
+            stderr=secondary,
+        )
         os.close(secondary)
         out, _ = proc.communicate(timeout=30)
         chunks = []
@@ -115,8 +131,9 @@ def test_progress_only_on_a_terminal(short_flight_log: Path) -> None:
         ("udpout:no-such-host.invalid:14550", "cannot resolve"),
     ],
 )
-def test_bad_destination_is_one_line(short_flight_log: Path, to: str, problem: str,
-                                     capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_bad_destination_is_one_line(
+    short_flight_log: Path, to: str, problem: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     from fofro_fc.cli import main
 
     assert main(["log", "play", str(short_flight_log), "--to", to]) == 2
@@ -127,8 +144,12 @@ def test_bad_destination_is_one_line(short_flight_log: Path, to: str, problem: s
 def test_ctrl_c_stops_cleanly(short_flight_log: Path) -> None:
     rx = Receiver()
     try:
-        proc = subprocess.Popen(fofro("log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}"),
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        proc = subprocess.Popen(
+            fofro("log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         deadline = time.monotonic() + 20
         while not rx.datagrams and time.monotonic() < deadline:  # playing
             time.sleep(0.05)

@@ -67,8 +67,18 @@ def cut_offsets(path: Path, count: int = 30) -> list[int]:
     assert len(chunks) >= 3
     footer_start = size - 8 - 29  # footer record (opcode, length, 2 × u64, crc), then magic
     start, length = chunks[len(chunks) // 2]
-    fixed = [3, 8, 30, start, start + 1, start + length // 2, summary_start - 1, summary_start,
-             footer_start, size - 1]  # fmt: skip
+    fixed = [
+        3,
+        8,
+        30,
+        start,
+        start + 1,
+        start + length // 2,
+        summary_start - 1,
+        summary_start,
+        footer_start,
+        size - 1,
+    ]
     rng = random.Random(20261212)
     fixed += rng.sample(range(40, 2000), 4)  # in the header and metadata
     while len(fixed) < count:
@@ -90,10 +100,18 @@ def test_cut_logs_never_crash_a_subcommand(
         runs = {
             "info": ["log", "info", str(cut)],
             "csv": ["log", "export", str(cut), "--format", "csv", "--out", str(tmp_path / f"csv{offset}")],
-            "tlog": ["log", "export", str(cut), "--format", "tlog", "--out", str(tmp_path / f"{offset}.tlog")],
+            "tlog": [
+                "log",
+                "export",
+                str(cut),
+                "--format",
+                "tlog",
+                "--out",
+                str(tmp_path / f"{offset}.tlog"),
+            ],
             "replay": ["log", "replay", str(cut)],
         }
-        if plot and n % 5 == 0:  # plotting is the slow one
+        if plot and n % 10 == 0:  # plotting is the slow one (about 2 s)
             runs["plot"] = ["log", "plot", str(cut), "--out", str(tmp_path / f"plot{offset}")]
         for name, argv in runs.items():
             code = main(argv)  # an exception here is a crash: the test fails with it
@@ -115,7 +133,9 @@ def test_truncated_log_subprocess_has_no_traceback(small_log: Path, tmp_path: Pa
     data = small_log.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])
-    info = subprocess.run(fofro("log", "info", str(cut)), capture_output=True, text=True, timeout=60, check=False)
+    info = subprocess.run(
+        fofro("log", "info", str(cut)), capture_output=True, text=True, timeout=60, check=False
+    )
     assert info.returncode == 0 and "Traceback" not in info.stderr
     assert "truncated or damaged" in info.stderr and "recovered" in info.stderr
     assert "TRUNCATED" in info.stdout and "recovered:" in info.stdout
@@ -170,19 +190,25 @@ def test_bad_input_gets_one_line_and_exit_2(tmp_path: Path) -> None:
     for problem, path in files.items():
         for name, args in subcommands.items():
             argv = fofro("log", args[0], str(path), *args[1:])
-            jobs[(problem, name)] = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            jobs[(problem, name)] = subprocess.Popen(
+                argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
     no_mavlink = _log_without_mavlink(tmp_path / "no_mavlink.mcap")
     missing_channel = {
         ("no /mavlink/gcs/out channel", "play"): ["play", "--to", "udpout:127.0.0.1:9"],
         ("no /mavlink/* channel", "tlog"): ["export", "--format", "tlog", "--out", str(tmp_path / "y.tlog")],
     }
     for key, args in missing_channel.items():
-        jobs[key] = subprocess.Popen(fofro("log", args[0], str(no_mavlink), *args[1:]),
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        jobs[key] = subprocess.Popen(
+            fofro("log", args[0], str(no_mavlink), *args[1:]),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
     failures = []
     try:
         for (problem, name), proc in jobs.items():
-            out, err = proc.communicate(timeout=60)
+            _, err = proc.communicate(timeout=60)
             if proc.returncode != 2 or err.count("\n") != 1 or problem not in err or "Traceback" in err:
                 failures.append(f"{name} / {problem}: exit {proc.returncode}, stderr {err!r}")
     finally:
@@ -211,11 +237,24 @@ def _pids_with_argument(text: str) -> list[int]:
 def test_kill_9_of_the_fc_loses_at_most_half_a_second(tmp_path: Path) -> None:
     log_dir = tmp_path / "crash-logs"
     sim_port, bind_port, gcs_port = free_udp_port(), free_udp_port(), free_udp_port()
-    sim = subprocess.Popen(fofro("sim", "--port", str(sim_port), "--speed", "1", "--quiet"),
-                           start_new_session=True)  # fmt: skip
-    fc = subprocess.Popen(fofro("fc", "--sim", f"127.0.0.1:{sim_port}", "--gcs-bind", f"127.0.0.1:{bind_port}",
-                                "--gcs-out", f"127.0.0.1:{gcs_port}", "--log-dir", str(log_dir), "--quiet"),
-                          start_new_session=True)  # fmt: skip
+    sim = subprocess.Popen(
+        fofro("sim", "--port", str(sim_port), "--speed", "1", "--quiet"), start_new_session=True
+    )
+    fc = subprocess.Popen(
+        fofro(
+            "fc",
+            "--sim",
+            f"127.0.0.1:{sim_port}",
+            "--gcs-bind",
+            f"127.0.0.1:{bind_port}",
+            "--gcs-out",
+            f"127.0.0.1:{gcs_port}",
+            "--log-dir",
+            str(log_dir),
+            "--quiet",
+        ),
+        start_new_session=True,
+    )
     client = None
     try:
         client = GroundClient.connect(f"udpin:127.0.0.1:{gcs_port}", heartbeat_timeout_s=20.0)
@@ -241,7 +280,10 @@ def test_kill_9_of_the_fc_loses_at_most_half_a_second(tmp_path: Path) -> None:
         assert log is not None, "no readable log after the FC was killed"
         assert log.truncated is None, f"the logger did not finish the file: {log.truncated}"
         last_s = max(r.time_us for r in log.records) * 1e-6
-        assert reached - 0.5 <= last_s <= reached + 0.5, f"log ends at {last_s:.3f} s, FC reached {reached:.3f} s"
+        print(f"kill -9: FC reached {reached:.3f} s (telemetry), log ends at {last_s:.3f} s")
+        assert reached - 0.5 <= last_s <= reached + 0.5, (
+            f"log ends at {last_s:.3f} s, FC reached {reached:.3f} s"
+        )
         assert any(r.kind == Kind.STEP for r in log.records)
     finally:
         if client is not None:

@@ -1,0 +1,166 @@
+"""`fofro log replay` on a real paper-mission log: bit-exact replay, the first divergence of
+a perturbed parameter, the open-loop what-if log and plot, and the closed loop against the sim."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fofro_fc import airframe
+from fofro_fc.frames import quat_ned_frd_to_enu_flu
+from logs.mcap_log import FlightLog, read_log
+from logs.plot import attitude_angle, quaternion_error, step_table
+from logs.records import Kind
+from logs.replay import replay
+from logs.whatif import CLOSED_LOOP_PNG, WHATIF_PNG, due_datagrams, sim_start
+from sim_bridge.cli import _ned_frd_from_euler_deg
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def fofro(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess[str]:
+    exe = shutil.which("fofro")
+    assert exe is not None, "the `fofro` console script is not on PATH (pip install -e .)"
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=timeout, check=False)
+
+
+@pytest.fixture(scope="module")
+def flight(short_flight_log: Path) -> FlightLog:
+    return read_log(short_flight_log)
+
+
+@pytest.fixture
+def log_copy(short_flight_log: Path, tmp_path: Path) -> Path:
+    """The shared log copied, so that default output directories land in tmp_path."""
+    return Path(shutil.copy(short_flight_log, tmp_path / short_flight_log.name))
+
+
+def test_replay_of_a_real_flight_is_bit_exact(short_flight_log: Path) -> None:
+    proc = fofro("log", "replay", str(short_flight_log))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "matches the log bit for bit" in proc.stdout
+
+
+def test_a_perturbed_parameter_reports_the_first_divergence(flight: FlightLog) -> None:
+    result = replay(flight, {"POS_K1_Z": 25.0})  # logged: 25.49
+    d = result.divergence
+    assert d is not None and not result.identical
+    # Independently: the first control step whose commanded wrench differs.
+    original, replayed = step_table(flight.records), step_table(result.replayed)
+    assert np.array_equal(original.step, replayed.step)  # open loop: the same steps
+    differs = np.any(original.force() != replayed.force(), axis=1)
+    first = int(original.step[np.argmax(differs)])
+    assert differs.any() and d.step == first
+    assert d.time_s == pytest.approx(original.t_s[np.argmax(differs)])
+    # Named: the actuator frame to the sim (sent before the step record) or the STEP field.
+    assert re.search(r"HIL_ACTUATOR_CONTROLS\.controls|STEP field (F|Omega)_", d.what), d.what
+    assert "log" in d.what and "replay" in d.what  # both values are shown
+
+
+def test_what_if_writes_a_new_log_and_a_comparison_plot(log_copy: Path) -> None:
+    proc = fofro("log", "replay", str(log_copy), "--param", "POS_K1_Z=25")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = log_copy.with_name(f"{log_copy.stem}-whatif")  # the default: next to the log
+    new_path = out / f"{log_copy.stem}-whatif.mcap"
+    assert f"what-if log: {new_path}" in proc.stdout
+    assert (out / WHATIF_PNG).read_bytes()[:8] == PNG_MAGIC
+    assert (out / WHATIF_PNG).stat().st_size > 50_000
+    m = re.search(r"first divergence: step (\d+) \(t = ([\d.]+) s\): (.+)", proc.stdout)
+    assert m, proc.stdout
+    force = re.search(r"max \|ΔF_a\| = ([\d.e+-]+) N", proc.stdout)
+    assert force and float(force.group(1)) > 0.0
+    assert re.search(r"max \|ΔM_a\| = [\d.e+-]+ N·m", proc.stdout)
+
+    new = read_log(new_path)
+    assert new.truncated is None
+    assert new.metadata["overrides"] == {"POS_K1_Z": 25.0}
+    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]
+    assert new.metadata["replay_of"] == str(log_copy)
+    original = read_log(log_copy)
+    assert new.metadata["airframe"] == original.metadata["airframe"]
+    # The what-if log is itself a complete log: its inputs and parameters reproduce it.
+    again = replay(new)
+    assert again.identical, again.divergence
+    # ...and its outputs differ from the original's, from the reported step on.
+    a, b = step_table(original.records), step_table(new.records)
+    assert np.array_equal(a.step, b.step)
+    assert np.array_equal(a.values[a.step < int(m.group(1))], b.values[b.step < int(m.group(1))])
+    assert not np.array_equal(a.force(), b.force())
+    assert np.array_equal(a.position(), b.position())  # open loop: the logged states
+
+
+def test_closed_loop_with_unchanged_parameters_flies_the_same_trajectory(
+    short_flight_log: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "closed"
+    proc = fofro("log", "replay", str(short_flight_log), "--closed-loop", "--out", str(out), timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "--scenario paper" in proc.stdout  # the paper mission starts at rest at the origin
+    pos = re.search(r"position difference: RMS ([\d.e+-]+) m, max ([\d.e+-]+) m", proc.stdout)
+    att = re.search(r"attitude difference: RMS ([\d.e+-]+) rad, max ([\d.e+-]+) rad", proc.stdout)
+    assert pos and att, proc.stdout
+    # Step-exact command delivery makes the flight repeat; measured 0 m and 1e-16 rad.
+    assert float(pos.group(2)) < 1e-3
+    assert float(att.group(2)) < 1e-3
+    assert (out / CLOSED_LOOP_PNG).read_bytes()[:8] == PNG_MAGIC
+    n_datagrams = len(due_datagrams(read_log(short_flight_log)))
+    assert f"{n_datagrams} of {n_datagrams} sent" in proc.stdout
+    assert "(as in the log)" in proc.stdout  # the same mode sequence
+
+    new = read_log(out / f"{short_flight_log.stem}-closedloop.mcap")
+    original = step_table(read_log(short_flight_log).records)
+    table = step_table(new.records)
+    assert table.t_s[-1] >= original.t_s[-1]
+    n = len(original)
+    assert np.array_equal(table.step[:n], original.step)
+    assert np.abs(table.position()[:n] - original.position()).max() < 1e-3
+    assert attitude_angle(quaternion_error(table.attitude()[:n], original.attitude())).max() < 1e-3
+    assert new.metadata["parameters"] == read_log(short_flight_log).metadata["parameters"]
+
+
+def test_datagrams_are_due_at_the_state_of_their_step(flight: FlightLog) -> None:
+    steps = {r.step: r.time_us for r in flight.of(Kind.STEP)}
+    due = due_datagrams(flight)
+    gcs = list(flight.of(Kind.GCS_IN))
+    assert len(due) == len(gcs) > 100
+    for (t_us, _), rec in zip(due, gcs):
+        assert t_us == steps.get(rec.step, t_us)
+    assert [t for t, _ in due] == sorted(t for t, _ in due)
+
+
+@pytest.mark.parametrize("euler", [(0.0, 0.0, 90.0), (10.0, -20.0, 30.0), (0.0, 89.0, 45.0)])
+def test_sim_start_rule(euler: tuple[float, float, float]) -> None:
+    af = airframe.paper()
+    q = quat_ned_frd_to_enu_flu(_ned_frd_from_euler_deg(*euler))
+    at_origin = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+    if euler == (0.0, 0.0, 90.0):  # level, nose east: the paper's initial condition
+        assert sim_start(at_origin, af).scenario == "paper"
+    flying = (3.0, 4.0, 12.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+    start = sim_start(flying, af)
+    assert start.scenario is None and "--no-ground" in start.args
+    args = dict(zip(start.args[::2], start.args[1::2]))
+    assert [float(v) for v in args["--init-ned"].split(",")] == [4.0, 3.0, -12.0]  # NED = (Y, X, -Z)
+    back = quat_ned_frd_to_enu_flu(
+        _ned_frd_from_euler_deg(*(float(v) for v in args["--init-euler"].split(",")))
+    )
+    assert min(np.abs(np.subtract(back, q)).max(), np.abs(np.add(back, q)).max()) < 1e-9
+    moving = (3.0, 4.0, 12.0, 1.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+    assert "not reproduced" in sim_start(moving, af).reason
+
+
+def test_sim_start_on_the_ground() -> None:
+    from sim_bridge.contact import ContactModel
+
+    af = airframe.paper()
+    z = ContactModel.for_airframe(af).resting_height_m()
+    resting = (1.0, 2.0, z + 0.005, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    start = sim_start(resting, af)
+    assert start.scenario is None and "--no-ground" not in start.args
+    ned = [float(v) for v in dict(zip(start.args[::2], start.args[1::2]))["--init-ned"].split(",")]
+    assert ned == [2.0, 1.0, -z] and math.isfinite(ned[2])  # exactly at the resting height
