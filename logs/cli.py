@@ -25,6 +25,8 @@ def _open(path: str) -> FlightLog:
         log = read_log(path)
     except LogFormatError as exc:
         raise CliError(str(exc)) from None
+    if log.truncated and not log.records:
+        raise CliError(f"{path}: truncated before any flight data: reading stopped early ({log.truncated})")
     if log.truncated:
         print(
             f"fofro log: {path}: truncated or damaged ({log.truncated}); "
@@ -55,6 +57,15 @@ def _param_overrides(items: list[str]) -> dict[str, float]:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from logs.replay import ReplayError
+
+    try:
+        return _replay(args)
+    except ReplayError as exc:  # a log without metadata (cut early) or the like: one line, exit 2
+        raise CliError(str(exc)) from None
+
+
+def _replay(args: argparse.Namespace) -> int:
     from logs.replay import replay
 
     log = _open(args.file)
