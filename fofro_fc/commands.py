@@ -13,11 +13,18 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from logs.paper_report import write_outputs
     from sim_bridge.inprocess import run_paper_scenario
 
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     progress = progress_printer(args.duration, enabled=None if not args.quiet else False)
-    run = run_paper_scenario(duration_s=args.duration, progress=progress)
+    log = None if args.no_log else _paper_log(out / "flight.mcap")
+    try:
+        run = run_paper_scenario(duration_s=args.duration, progress=progress, log=log)
+    finally:
+        if log is not None:
+            log.close()
     if progress is not None:
         print(file=sys.stderr)
-    result = write_outputs(run, Path(args.out))
+    result = write_outputs(run, out)
     pos, att = result["position_error_m"], result["attitude_error_rad"]
     print(f"Section VI reproduced over {result['duration_s']:.1f} s ({run.steps} steps of 1 ms)")
     print(f"  position error  RMS {pos['rms']:.3e} m    max {pos['max']:.3e} m")  # type: ignore[index]
@@ -26,8 +33,25 @@ def cmd_paper(args: argparse.Namespace) -> int:
         f"  nose elevation reached {result['max_nose_elevation_deg']:.1f}°, "
         f"min rotor speed {result['rotor_speed_min']:.3g}"
     )
-    print(f"  wrote {args.out}/timeseries.csv, fig5-fig8 PNGs and summary.json")
+    print(
+        f"  wrote {args.out}/timeseries.csv, fig5-fig8 PNGs, summary.json"
+        + ("" if args.no_log else " and flight.mcap")
+    )
     return EXIT_OK
+
+
+def _paper_log(path: Path):
+    """An MCAP log of the in-process run, with the same metadata an FC log has."""
+    from fofro_fc import airframe
+    from fofro_fc.params import Parameters
+    from logs.mcap_log import McapLogWriter
+    from logs.recorder import run_metadata
+    from logs.records import Kind, encode_json
+
+    log = McapLogWriter(path)
+    meta = run_metadata(airframe.paper().to_dict(), Parameters().as_dict(), sys.argv)
+    log.write(Kind.META, 0, 0, encode_json(meta | {"source": "fofro paper (in process, no MAVLink)"}))
+    return log
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -48,6 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--duration", type=positive_float, default=30.0, help="simulated seconds (default: %(default)s)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--no-log", action="store_true", help="do not write DIR/flight.mcap")
     p.set_defaults(func=cmd_paper)
 
     p = sub.add_parser(

@@ -66,7 +66,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from logs.replay import replay
+    from logs.replay import ReplayError, replay
 
     log = _open(args.file)
     overrides = _param_overrides(args.param or [])
@@ -75,7 +75,10 @@ def _replay(args: argparse.Namespace) -> int:
 
         return closed_loop(log, overrides, out_dir=Path(args.out) if args.out else None)
     progress = progress_printer(1.0, unit="of the log")
-    result = replay(log, overrides, progress=None if progress is None else lambda f: progress(f))
+    try:
+        result = replay(log, overrides, progress=progress)
+    except ReplayError as exc:
+        raise CliError(str(exc)) from None
     if progress is not None:
         print(file=sys.stderr)
     if overrides:

@@ -126,6 +126,9 @@ def replay(
     log: FlightLog, overrides: dict[str, float] | None = None, progress: Callable[[float], None] | None = None
 ) -> ReplayResult:
     """Feed the log's inputs to a fresh FC and compare its outputs with the logged ones."""
+    if not any(r.kind == Kind.SIM_IN for r in log.records):
+        source = log.metadata.get("source", "the FC was never given a state")
+        raise ReplayError(f"{log.path}: nothing to replay: the log has no FC inputs ({source})")
     fc, capture = build_replay_fc(log, overrides)
     expected = [Output(r.kind, r.step, r.time_us, r.payload) for r in log.records if r.kind in OUTPUT_KINDS]
     total = len(log.records)

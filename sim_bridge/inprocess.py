@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -15,8 +16,17 @@ from fofro_fc import airframe as airframe_mod
 from fofro_fc import paper
 from fofro_fc.airframe import Airframe
 from fofro_fc.control import PoseController, StsmcGains, paper_attitude_gains, paper_position_gains
+from fofro_fc.modes import FlightMode
 from fofro_fc.reference import EulerReferenceGenerator
+from logs.records import STEP_RECORD, Kind
 from sim_bridge.plant import Disturbances, RigidBodyPlant, initial_state
+
+OFFBOARD_MODE = float(FlightMode.OFFBOARD.custom_mode)  # the paper's commands, as if streamed
+
+
+class RecordWriter(Protocol):
+    def write(self, kind: int, step: int, time_us: int, payload: bytes) -> None: ...
+
 
 # Columns of timeseries.csv, in the paper's frames (ENU/FLU); see issue 2.
 COLUMNS = (
@@ -57,8 +67,13 @@ def run_paper_scenario(
     position_gains: StsmcGains | None = None,
     disturbances: Disturbances | None = None,
     progress: Callable[[float], None] | None = None,
+    log: RecordWriter | None = None,
 ) -> PaperRun:
-    """Fly Section VI in process and record every ``record_every``-th step (10 ms default)."""
+    """Fly Section VI in process and record every ``record_every``-th step (10 ms default).
+
+    With ``log`` (e.g. a :class:`logs.mcap_log.McapLogWriter`), every control step also goes
+    to the flight log as a STEP record, the same per-step record the onboard FC logs.
+    """
     dt = paper.DT_S
     ctl_af = controller_airframe or airframe_mod.paper()
     plant_af = plant_airframe or airframe_mod.paper()
@@ -101,6 +116,12 @@ def run_paper_scenario(
             sliding.append((*controller.attitude.sliding, *controller.position.sliding))
             if progress is not None and k % 1000 == 0:
                 progress(t)
+        if log is not None:
+            log.write(Kind.STEP, k, k * 1000, STEP_RECORD.pack(
+                OFFBOARD_MODE, 1.0, *ref.pos_enu_m, *ref.vel_enu_mps, *ref.acc_enu_mps2, *ref.q_d,
+                *ref.omega_d_radps, *ref.omega_dot_d_radps2, *controller.attitude.sliding,
+                *controller.position.sliding, *out.force_flu_n, *out.torque_flu_nm, *out.rotor_speeds, *state,
+            ))  # fmt: skip
         if k < steps:
             state = plant.step(out.rotor_speeds)
     return PaperRun(np.array(rows), np.array(sliding), steps, dt)

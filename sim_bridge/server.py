@@ -8,7 +8,9 @@ and always answers the address that system last sent from.
   counter k), pose in LOCAL_NED, twist in BODY_FRD, fields from
   :func:`fofro_fc.frames.state_to_odometry`, covariances unknown (NaN).
 - FC → sim: HIL_ACTUATOR_CONTROLS answering that ``time_usec``; ``controls[0..11]`` are rotor
-  1..12 speeds normalised by the plant airframe's Ω_max.
+  1..12 speeds normalised by the plant airframe's Ω_max. The ``mode`` (armed) and ``flags``
+  (LOCKSTEP) bytes are not interpreted: the commands are applied as physics either way, and a
+  disarmed FC sends zeros.
 
 Pacing:
 
