@@ -160,13 +160,14 @@ class Onboard:
         rec = self.recorder
         if readable:
             self.set_wall_time(self._clock())
-        # GCS first: whatever it sent before this state takes effect at this step.
-        if self.gcs in readable:
-            for data, addr in self.gcs.receive_datagrams(GCS_DATAGRAMS_PER_POLL):
-                self.handle_gcs_datagram(data, addr)
+        # The simulator first: its answer is on the critical path of the 1 ms step. Ground
+        # traffic is served in the slack before the next state and takes effect at that step.
         if self.sim in readable:
             for data, _ in self.sim.receive_datagrams(1):
                 self.handle_sim_datagram(data)
+        if self.gcs in readable:
+            for data, addr in self.gcs.receive_datagrams(GCS_DATAGRAMS_PER_POLL):
+                self.handle_gcs_datagram(data, addr)
         self.wall_tasks()
         if rec is not None:
             rec.maybe_flush()

@@ -51,7 +51,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from fofro_fc import airframe as airframe_mod
-from fofro_fc.cliutil import EXIT_FAILED, EXIT_OK, progress_printer
+from fofro_fc.cliutil import EXIT_FAILED, EXIT_OK, CliError, progress_printer
 from fofro_fc.frames import enu_to_ned, quat_enu_flu_to_ned_frd
 from fofro_fc.quaternion import to_euler321
 from fofro_fc.sitl import Stack
@@ -566,10 +566,13 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
     parameter file and a comparison PNG into ``out_dir`` (default ``<log stem>-closedloop/``
     next to the log), prints the RMS / max position and attitude differences, and returns 0,
     or 1 if the run failed (a part died, it timed out, or the FC refused commands the
-    original accepted)."""
+    original accepted). Raises CliError for a log with no state or no GCS command stream."""
     original = step_table(log.records)
     if len(original) == 0:
-        return _fail(f"{log.path}: no control-step records: no initial state to start from")
+        raise CliError(f"{log.path}: no control-step records: no initial state to start from")
+    if not any(r.kind == Kind.GCS_IN for r in log.records):
+        source = log.metadata.get("source", "no ground station talked to the FC")
+        raise CliError(f"{log.path}: nothing to fly again: the log has no GCS command stream ({source})")
     out_dir = out_dir or default_out_dir(log, "closedloop")
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = log.metadata

@@ -8,10 +8,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from fofro_fc import frames
 from fofro_fc.modes import FlightMode
 from fofro_fc.params import SPECS
 from fofro_fc.quaternion import angle_between, euler123_to_quat
-from fofro_fc import frames
 from ground.client import GroundClient
 from ground.errors import CommandRefused, GroundError
 from ground.targets import AttitudeTarget
@@ -71,8 +71,13 @@ def test_any_attitude_at_a_fixed_position(vehicle: GroundClient) -> None:
     vehicle.arm()
     vehicle.goto_enu(0.0, 0.0, 3.0, tolerance_m=0.05, timeout_s=20.0)
     goal = (0.0, 0.0, -3.0)
-    for phi, theta, psi in ((0.0, 0.5 * math.pi, 0.0), (0.0, -0.5 * math.pi, 0.0), (math.pi, 0.0, 0.0),
-                            (0.0, 0.0, math.radians(179.0)), (0.0, 0.0, math.radians(-179.0))):
+    for phi, theta, psi in (
+        (0.0, 0.5 * math.pi, 0.0),
+        (0.0, -0.5 * math.pi, 0.0),
+        (math.pi, 0.0, 0.0),
+        (0.0, 0.0, math.radians(179.0)),
+        (0.0, 0.0, math.radians(-179.0)),
+    ):
         tel = vehicle.attitude_euler123_enu(phi, theta, psi, tolerance_rad=0.01, timeout_s=15.0)
         assert math.dist(tel.position_ned_m, goal) < 0.05
         target = frames.quat_enu_flu_to_ned_frd(euler123_to_quat(phi, theta, psi))
@@ -119,9 +124,26 @@ def test_bad_targets_are_refused_and_change_nothing(vehicle: GroundClient) -> No
     vehicle.goto_enu(0.0, 1.0, 2.0, tolerance_m=0.05, timeout_s=20.0)
     vehicle.wait_until(lambda t: math.dist(t.position_target_ned_m, goal) < 1e-3, 10.0, what="settled")
     nan_target = mavlink.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b0000_1101_1111_1000, math.nan, 0.0, -9.0,
-        0, 0, 0, 0, 0, 0, 0, 0)
-    half_quat = mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0b0000_0111, [0.5, 0.0, 0.0, 0.0], 0, 0, 0, 0)
+        0,
+        1,
+        1,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        0b0000_1101_1111_1000,
+        math.nan,
+        0.0,
+        -9.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    half_quat = mavlink.MAVLink_set_attitude_target_message(
+        0, 1, 1, 0b0000_0111, [0.5, 0.0, 0.0, 0.0], 0, 0, 0, 0
+    )
     for msg in (nan_target, half_quat):
         vehicle._send(msg)  # raw frames a buggy GCS might send
     after = vehicle.wait_vehicle_time(1.0)
@@ -132,4 +154,3 @@ def test_bad_targets_are_refused_and_change_nothing(vehicle: GroundClient) -> No
     with pytest.raises(GroundError, match="ATT_K1_X"):
         vehicle.param_set("ATT_K1_X", -1.0)
     assert vehicle.param_get("ATT_K1_X") == pytest.approx(17.73, abs=1e-4)
-

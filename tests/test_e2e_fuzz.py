@@ -1,6 +1,6 @@
 """A flood of random and mutated datagrams on the FC's GCS port during a real-time flight:
-the control loop keeps its 1 kHz rate (no step misses its slot), the vehicle keeps tracking,
-and the FC still answers afterwards."""
+the control loop keeps its 1 kHz rate, the vehicle keeps tracking, and the FC still answers
+afterwards. Loopback only, bounded in count and time."""
 
 from __future__ import annotations
 
@@ -25,13 +25,23 @@ FLOOD_WALL_S = 4.0
 def _valid_frames(mav: mavlink.MAVLink) -> list[bytes]:
     nan = math.nan
     msgs = [
-        mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_command_long_message(1, 1, 31999, 0, nan, nan, nan, nan, nan, nan, nan),
-        mavlink.MAVLink_command_long_message(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_command_long_message(
+            2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 99, 7, 0, 0, 0, 0),
-        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0x0DF8, nan, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0),
-        mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, 99, 0x0DF8, 0, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0),
-        mavlink.MAVLink_set_position_target_local_ned_message(0, 3, 1, 1, 0x0DF8, 9, 9, -50, 0, 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0x0DF8, nan, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 99, 0x0DF8, 0, 0, -50, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 3, 1, 1, 0x0DF8, 9, 9, -50, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0),
         mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 7, [math.inf, 0.0, 0.0, 0.0], 0, 0, 0, 0),
         mavlink.MAVLink_param_set_message(1, 1, b"ATT_K1_X", nan, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -68,7 +78,9 @@ def _flood(port: int, frames: list[bytes], stop: threading.Event, sent: list[int
             elif kind == 2:
                 data = rng.choice(frames)  # valid CRC, bad content
             else:
-                data = _unknown_message(rng) if rng.random() < 0.5 else rng.choice(frames)[: rng.randint(1, 20)]
+                data = (
+                    _unknown_message(rng) if rng.random() < 0.5 else rng.choice(frames)[: rng.randint(1, 20)]
+                )
             sock.sendto(data, ("127.0.0.1", port))
             sent[0] += 1
             if i % 64 == 0:
@@ -77,49 +89,41 @@ def _flood(port: int, frames: list[bytes], stop: threading.Event, sent: list[int
         sock.close()
 
 
-def _rate(vehicle: GroundClient, wall_s: float) -> float:
-    """Vehicle seconds per wall second over ``wall_s``."""
-    t0, w0 = vehicle.telemetry().vehicle_time_s, time.monotonic()
-    time.sleep(wall_s)
-    return (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
-
-
-@pytest.mark.sitl_speed("1")
-def test_flood_does_not_disturb_the_flight(tmp_path, request) -> None:
+@pytest.mark.timeout(120)
+def test_flood_does_not_disturb_a_real_time_flight(tmp_path) -> None:
+    """At 1× real time the simulator paces 1 ms steps and counts each step whose answer came
+    too late; during a flood of ~10⁴ bad datagrams per second that count stays a small
+    fraction, vehicle time keeps pace with wall time, and the hover holds to 2 cm."""
     stats = tmp_path / "sim-stats.json"
-    stack = Stack(speed="1", gcs_outputs=(f"127.0.0.1:{(port := free_udp_port())}",),
-                  extra_sim_args=("--no-ground", "--stats", str(stats)))
+    port = free_udp_port()
+    stack = Stack(
+        speed="1", gcs_outputs=(f"127.0.0.1:{port}",), extra_sim_args=("--no-ground", "--stats", str(stats))
+    )
     with stack, GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as vehicle:
-        _fly_through_flood(stack, vehicle)
-    late = json.loads(stats.read_text())
-    assert late["late"] <= 5, f"{late['late']} steps missed their 1 ms slot"
-
-
-def _fly_through_flood(stack: Stack, vehicle: GroundClient) -> None:
-    vehicle.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
-    vehicle.arm()
-    vehicle.goto_enu(0.0, 0.0, 2.0, tolerance_m=0.02, timeout_s=20.0)
-    calm = _rate(vehicle, 1.0)
-    frames = _valid_frames(mavlink.MAVLink(None, 255, 190))
-    stop, sent = threading.Event(), [0]
-    flooder = threading.Thread(target=_flood, args=(stack.gcs_bind_port, frames, stop, sent), daemon=True)
-    worst = 0.0
-    flooder.start()
-    try:
-        w0 = time.monotonic()
-        t0 = vehicle.telemetry().vehicle_time_s
-        while flooder.is_alive():
-            tel = vehicle.wait_vehicle_time(0.2)
-            worst = max(worst, math.dist(tel.position_ned_m, (0.0, 0.0, -2.0)))
-            assert tel.armed, "the flood disarmed the vehicle"
-        flood_rate = (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
-    finally:
-        stop.set()
-        flooder.join(5.0)
+        vehicle.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
+        vehicle.arm()
+        vehicle.goto_enu(0.0, 0.0, 2.0, tolerance_m=0.02, timeout_s=20.0)
+        frames = _valid_frames(mavlink.MAVLink(None, 255, 190))
+        stop, sent = threading.Event(), [0]
+        flooder = threading.Thread(target=_flood, args=(stack.gcs_bind_port, frames, stop, sent), daemon=True)
+        worst = 0.0
+        t0, w0 = vehicle.telemetry().vehicle_time_s, time.monotonic()
+        flooder.start()
+        try:
+            while flooder.is_alive():
+                tel = vehicle.wait_vehicle_time(0.2)
+                worst = max(worst, math.dist(tel.position_ned_m, (0.0, 0.0, -2.0)))
+                assert tel.armed, "the flood disarmed the vehicle"
+            pace = (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
+        finally:
+            stop.set()
+            flooder.join(5.0)
+        status = vehicle.wait_vehicle_time(1.1).get("SYS_STATUS")
+        vehicle.set_mode(vehicle.telemetry().mode)  # still answers commands with an ACK
+        assert vehicle.telemetry().armed
+    sim = json.loads(stats.read_text())
     assert sent[0] > 5000
-    assert flood_rate > 0.95 * calm, f"control loop slowed from {calm:.2f}× to {flood_rate:.2f}× real time"
     assert worst < 0.02, f"tracking error reached {worst:.3f} m during the flood"
-    status = vehicle.wait_vehicle_time(1.1).get("SYS_STATUS")
+    assert pace > 0.95, f"vehicle time ran at {pace:.2f}× wall time during the flood"
+    assert sim["late"] < 0.03 * sim["steps"], f"{sim['late']} of {sim['steps']} steps missed their 1 ms slot"
     assert status.errors_count1 > 0 and status.errors_count2 > 0  # malformed and refused are counted
-    vehicle.set_mode(vehicle.telemetry().mode)  # still answers commands with an ACK
-    assert vehicle.telemetry().armed

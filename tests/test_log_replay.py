@@ -164,3 +164,12 @@ def test_sim_start_on_the_ground() -> None:
     assert start.scenario is None and "--no-ground" not in start.args
     ned = [float(v) for v in dict(zip(start.args[::2], start.args[1::2]))["--init-ned"].split(",")]
     assert ned == [2.0, 1.0, -z] and math.isfinite(ned[2])  # exactly at the resting height
+
+
+def test_closed_loop_needs_a_gcs_command_stream(flight: FlightLog, tmp_path: Path) -> None:
+    from fofro_fc.cliutil import CliError
+    from logs.whatif import closed_loop
+
+    silent = FlightLog(flight.path, flight.metadata, [r for r in flight.records if r.kind != Kind.GCS_IN])
+    with pytest.raises(CliError, match="no GCS command stream"):
+        closed_loop(silent, {}, tmp_path)

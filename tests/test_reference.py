@@ -12,7 +12,7 @@ from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from fofro_fc import paper
-from fofro_fc.quaternion import conjugate, euler123_to_quat, multiply
+from fofro_fc.quaternion import axis_angle, conjugate, euler123_to_quat, multiply
 from fofro_fc.reference import (
     EulerReferenceGenerator,
     Prefilter,
@@ -166,15 +166,15 @@ angles = st.floats(-2.0 * math.pi, 2.0 * math.pi, allow_nan=False)
 
 
 def q_x(a):
-    return (math.cos(a / 2), math.sin(a / 2), 0.0, 0.0)
+    return axis_angle((1.0, 0.0, 0.0), a)
 
 
 def q_y(a):
-    return (math.cos(a / 2), 0.0, math.sin(a / 2), 0.0)
+    return axis_angle((0.0, 1.0, 0.0), a)
 
 
 def q_z(a):
-    return (math.cos(a / 2), 0.0, 0.0, math.sin(a / 2))
+    return axis_angle((0.0, 0.0, 1.0), a)
 
 
 @settings(max_examples=300, deadline=None)
