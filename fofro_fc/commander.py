@@ -16,7 +16,7 @@ from enum import Enum
 from fofro_fc.modes import FlightMode
 from fofro_fc.params import Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
-from fofro_fc.quaternion import Quat
+from fofro_fc.quaternion import Quat, angle_between
 from fofro_fc.setpoints import AttitudeTarget, PositionTarget, level_attitude_with_yaw
 
 STATE_MAX_AGE_S = 0.1  # pre-arm: state must be this fresh (vehicle time)
@@ -54,11 +54,6 @@ def _heading_ned(q: Quat) -> float:
     w, x, y, z = q
     east, north = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + w * z)
     return math.atan2(east, north)
-
-
-def _angle_between(a: Quat, b: Quat) -> float:
-    dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-    return 2.0 * math.acos(min(1.0, dot))
 
 
 class Commander:
@@ -121,7 +116,7 @@ class Commander:
             if (
                 target is None
                 or target.q is None
-                or _angle_between(q, target.q) > COMMANDED_ATTITUDE_TOLERANCE_RAD
+                or angle_between(q, target.q) > COMMANDED_ATTITUDE_TOLERANCE_RAD
             ):
                 return f"vehicle tilted {math.degrees(_tilt(q)):.0f}° and no matching attitude target"
         return None

@@ -19,6 +19,7 @@ Frames: ENU (m, m/s, m/s²) and body FLU (rad/s); quaternions body → ENU, scal
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from fofro_fc.quaternion import Quat, Vec3, exp_map, log_map, multiply, normalized
@@ -41,36 +42,52 @@ class PoseReferenceGenerator:
         self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float, dt_s: float, state: Sequence[float]
     ) -> None:
         self.dt_s = dt_s
-        self._pos_filter = Prefilter(state[0:3], order, pos_cutoff_hz, dt_s)
-        self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, dt_s)
         self._trajectory: tuple[Vec3, Vec3, Vec3, float] | None = None
+        self._make_filters(state[0:3], order, pos_cutoff_hz, att_cutoff_hz)
         self.hold(state)
+
+    def _make_filters(
+        self, pos: Sequence[float], order: int, pos_cutoff_hz: float, att_cutoff_hz: float
+    ) -> None:
+        self._pos_filter = Prefilter(pos, order, pos_cutoff_hz, self.dt_s)
+        self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, self.dt_s)
+        # A ramp through 1/(τs+1)^p lags by pτ: the distance to stop from steady motion.
+        self._pos_lead_s = order / (2.0 * math.pi * pos_cutoff_hz)
+        self._att_lead_s = order / (2.0 * math.pi * att_cutoff_hz)
 
     def configure(self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float) -> None:
         """New filter settings, continuing from the current reference without a jump."""
         ref = self.current
-        self._pos_filter = Prefilter(ref.pos_enu_m, order, pos_cutoff_hz, self.dt_s)
+        self._make_filters(ref.pos_enu_m, order, pos_cutoff_hz, att_cutoff_hz)
         self._pos_filter.reset(ref.pos_enu_m, ref.vel_enu_mps, ref.acc_enu_mps2)
-        self._att_filter = Prefilter(ZERO, order, att_cutoff_hz, self.dt_s)
         self._att_filter.reset(ZERO, ref.omega_d_radps, ref.omega_dot_d_radps2)
 
     # -- targets -------------------------------------------------------------------------
 
     def hold(self, state: Sequence[float]) -> None:
-        """Hold the pose of ``state``: the reference restarts there, at rest.
+        """Hold: stop smoothly from the motion of ``state`` and stay where that ends.
 
-        The filters are reset lazily, at the next :meth:`step`: a disarmed vehicle holds
-        its pose every control step, and resetting the filters each time costs more than
-        the rest of a disarmed step.
+        The reference restarts at the vehicle's pose and velocity (no jump for the STSMC to
+        chase) as if it had been following a steady ramp, and the held target is where the
+        filter comes to rest from there: pτ·V ahead, and pτ·ω turned. Since the filter's
+        impulse response is non-negative, the stop is monotone, without overshoot. A vehicle
+        at rest holds exactly its pose.
+
+        The filters are reset lazily, at the next :meth:`step`: a disarmed vehicle holds its
+        pose every control step, and resetting them each time costs more than the rest of
+        a disarmed step.
         """
         pos = (state[0], state[1], state[2])
+        vel = (state[3], state[4], state[5])
         q = (state[6], state[7], state[8], state[9])
+        omega = (state[10], state[11], state[12])
+        lead, turn = self._pos_lead_s, self._att_lead_s
         self._q_ref = q
-        self.current = Reference(pos, ZERO, ZERO, q, ZERO, ZERO)
+        self.current = Reference(pos, vel, ZERO, q, omega, ZERO)
         self._filters_stale = True
         self._trajectory = None
-        self.set_position(pos)
-        self.set_attitude(q)
+        self.set_position((pos[0] + lead * vel[0], pos[1] + lead * vel[1], pos[2] + lead * vel[2]))
+        self.set_attitude(multiply(q, exp_map((turn * omega[0], turn * omega[1], turn * omega[2]))))
 
     def set_position(self, pos_enu_m: Vec3) -> None:
         """A position target, smoothed by the prefilter."""
@@ -112,8 +129,9 @@ class PoseReferenceGenerator:
         dt = self.dt_s
         if self._filters_stale:
             self._filters_stale = False
-            self._pos_filter.reset(self.current.pos_enu_m)
-            self._att_filter.reset(ZERO)
+            ref = self.current
+            self._pos_filter.reset(ref.pos_enu_m, ref.vel_enu_mps)
+            self._att_filter.reset(ZERO, ref.omega_d_radps)
         pos, vel, acc = self._position_step(dt)
         q_d, omega_d, omega_dot_d = self._attitude_step(dt)
         self.current = Reference(pos, vel, acc, q_d, omega_d, omega_dot_d)

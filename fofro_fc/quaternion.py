@@ -111,9 +111,13 @@ def quat_to_euler123(q: Quat) -> Vec3:
 
 
 def angle_between(a: Quat, b: Quat) -> float:
-    """Rotation angle (rad, in [0, π]) of ``a⁻¹ ⊗ b``; sign-insensitive (Q ≡ -Q)."""
-    dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-    return 2.0 * math.acos(min(1.0, dot))
+    """Rotation angle (rad, in [0, π]) of ``a⁻¹ ⊗ b``; sign-insensitive (Q ≡ -Q).
+
+    Uses ``2·atan2(|vec|, |w|)`` rather than ``2·acos(|w|)``: near identity acos loses half
+    the digits, which for float32 telemetry puts a false floor of ~5e-4 rad under the angle.
+    """
+    w, x, y, z = multiply(conjugate(a), b)
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
 
 
 def exp_map(rotvec: Vec3) -> Quat:

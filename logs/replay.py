@@ -145,6 +145,9 @@ def replay(
         if progress is not None and i % 20000 == 0:
             progress(i / total)
     replayed = [r for r in capture.records if r.kind in OUTPUT_KINDS]
+    if log.truncated:
+        # The cut lost the outputs of the last inputs that survived: compare what both have.
+        replayed = replayed[: len(expected)]
     return ReplayResult(
         min(len(expected), len(replayed)), first_divergence(expected, replayed), capture.records
     )

@@ -13,21 +13,25 @@ in lockstep at speed ``max`` from the logged initial state (see :func:`sim_start
 the FC gets every logged start parameter, overridden, in a parameter file, and writes its own
 log, whose per-step records give the new trajectory.
 
-Pacing: each logged GCS datagram is delivered at the control step that consumed it in the
-original flight, exactly. The replayer relays the FC ↔ simulator link (the FC's ``--sim``
-points at the relay), so the new run's vehicle time is the ``time_usec`` of the ODOMETRY being
-relayed. Before it forwards the state that runs step n, it sends the FC every logged datagram
-tagged with step ≤ n; the FC reads its GCS socket before the simulator's in each pass, so they
-take effect at step n as they did. (Pacing on telemetry instead, i.e. sending once a
-LOCAL_POSITION_NED stamp reaches the logged time, lagged by up to 40 steps at speed ``max`` on
-a loaded 2-core machine: a listener's wall-clock latency is multiplied by the speed-up.) The
-FC's telemetry goes to the replayer's GCS socket, which collects COMMAND_ACK and STATUSTEXT
-and sends a GCS HEARTBEAT every wall-clock second (the GCS-loss failsafe counts wall time
-too); the logged heartbeats are replayed as well.
+Pacing: each logged GCS datagram is handed to the FC between the same two control steps as in
+the original flight. The replayer relays the FC ↔ simulator link (the FC's ``--sim`` points at
+the relay), so the new run's vehicle time is the ``time_usec`` of the ODOMETRY relayed, and the
+simulator (in lockstep) cannot send the next state before the relay passes the FC's answer on.
+When the FC has answered the state of step n − 1, the relay sends it every logged datagram
+tagged with step ≤ n (the tag is the step the datagram took effect at), then a PING, and holds
+the answer until the FC's PING reply shows that it has read them all; only then can state n
+come. Whichever socket the FC serves first, the datagrams take effect at step n, as they did.
+(Pacing on telemetry instead, i.e. sending once a LOCAL_POSITION_NED stamp reaches the logged
+time, lagged by up to 40 steps at speed ``max`` on a loaded 2-core machine: a listener's
+wall-clock latency is multiplied by the speed-up.) The FC's telemetry goes to the replayer's
+GCS socket, which collects COMMAND_ACK and STATUSTEXT and sends a GCS HEARTBEAT every
+wall-clock second (the GCS-loss failsafe counts wall time too); the logged heartbeats are
+replayed as well.
 """
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import select
@@ -82,6 +86,8 @@ AIRFRAME_FILE = "airframe.toml"
 
 # Closed loop -----------------------------------------------------------------------------
 HEARTBEAT_PERIOD_S = 1.0  # wall time
+PROBE_TIMEOUT_S = 2.0  # wall time for the FC to answer a PING probe
+STEP_US = 1000  # control step past the log's last one (paper.DT_S)
 WALL_BUDGET_BASE_S = 30.0  # the run may take this long plus WALL_BUDGET_PER_VEHICLE_S per vehicle s
 WALL_BUDGET_PER_VEHICLE_S = 3.0
 # The sim-start rule (sim_start): "at rest" and "at the origin, level" thresholds.
@@ -350,44 +356,65 @@ def _odometry_time_us(data: bytes) -> int | None:
     return out
 
 
+def _receive(sock: socket.socket) -> tuple[bytes, tuple[str, int]] | None:
+    """One datagram from a non-blocking socket, or None if there is none."""
+    try:
+        return sock.recvfrom(65535)
+    except BlockingIOError:
+        return None
+
+
 class CommandReplayer:
-    """Relays the FC ↔ simulator link and sends the log's GCS datagrams to the FC at the
-    control steps the original consumed them at (see the module docstring).
+    """Relays the FC ↔ simulator link and hands the log's GCS datagrams to the FC between the
+    control steps the original handled them between (see the module docstring).
 
     Args:
         gcs_sock: bound UDP socket the FC sends its telemetry to; the datagrams go out from it.
         sim_sock: bound UDP socket the FC takes for the simulator.
         fc_gcs: the FC's GCS link address.
         sim: the simulator's address.
-        datagrams: (vehicle time µs of the state that ran the consuming step, datagram), in order.
-        gcs_system, gcs_component: the logged ground station's MAVLink ids (heartbeats are
-            sent as its system, component + 1).
+        datagrams: (vehicle time µs of the state that runs the step a datagram is tagged
+            with, datagram), in log order (:func:`due_datagrams`).
+        step_times_us: vehicle times of the logged control steps, ascending.
+        gcs_system, gcs_component: the logged ground station's MAVLink ids; the replayer's own
+            heartbeats and PING probes come from that system, component + 1.
     """
 
     def __init__(self, gcs_sock: socket.socket, sim_sock: socket.socket, fc_gcs: tuple[str, int],
-                 sim: tuple[str, int], datagrams: Sequence[tuple[int, bytes]], gcs_system: int,
-                 gcs_component: int) -> None:  # fmt: skip
+                 sim: tuple[str, int], datagrams: Sequence[tuple[int, bytes]],
+                 step_times_us: Sequence[int], gcs_system: int, gcs_component: int) -> None:  # fmt: skip
         self.gcs_sock, self.sim_sock = gcs_sock, sim_sock
+        for sock in (gcs_sock, sim_sock):
+            sock.setblocking(False)
         self.fc_gcs, self.sim = fc_gcs, sim
         self.fc_sim: tuple[str, int] | None = None  # where the FC's simulator link sends from
         self.datagrams = datagrams
+        self.step_times_us = step_times_us
         self.sent = 0
-        self.vehicle_time_us = -1
+        self.vehicle_time_us = -1  # of the last state relayed to the FC
         self.acks: Counter[tuple[int, int]] = Counter()
         self.texts: list[str] = []
-        # Own heartbeats from the next component id: never byte-equal to a logged heartbeat.
-        self._gcs = M.MAVLink(None, srcSystem=gcs_system, srcComponent=(gcs_component + 1) % 256)
+        self.probe_timeouts = 0
+        self._component = (gcs_component + 1) % 256  # never byte-equal to a logged frame
+        self._own = M.MAVLink(None, srcSystem=gcs_system, srcComponent=self._component)
         self._decoder = M.MAVLink(None)
+        self._ping_seq = 0
 
     def _heartbeat(self) -> None:
         msg = M.MAVLink_heartbeat_message(
             M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
         )
-        self.gcs_sock.sendto(msg.pack(self._gcs), self.fc_gcs)
+        self.gcs_sock.sendto(msg.pack(self._own), self.fc_gcs)
 
-    def _telemetry(self, data: bytes) -> None:
+    def _telemetry(self, data: bytes) -> bool:
+        """Collect COMMAND_ACK and STATUSTEXT; True if ``data`` answers the current probe."""
+        answered = False
         for msg_id, frame in _frames(data):
-            if msg_id not in (M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_STATUSTEXT):
+            if msg_id not in (
+                M.MAVLINK_MSG_ID_COMMAND_ACK,
+                M.MAVLINK_MSG_ID_STATUSTEXT,
+                M.MAVLINK_MSG_ID_PING,
+            ):
                 continue
             try:
                 msg = self._decoder.decode(bytearray(frame))
@@ -395,20 +422,48 @@ class CommandReplayer:
                 continue
             if msg_id == M.MAVLINK_MSG_ID_STATUSTEXT:
                 self.texts.append(msg.text)
+            elif msg_id == M.MAVLINK_MSG_ID_PING:
+                answered |= msg.seq == self._ping_seq and msg.target_component == self._component
             else:
                 self.acks[(msg.command, msg.result)] += 1
+        return answered
+
+    def _next_state_us(self) -> int:
+        """Vehicle time of the state the simulator sends next (the logged step times)."""
+        times = self.step_times_us
+        if self.vehicle_time_us < 0:
+            return times[0] if times else 0
+        i = bisect.bisect_right(times, self.vehicle_time_us)
+        return times[i] if i < len(times) else self.vehicle_time_us + STEP_US
+
+    def _deliver_due(self) -> None:
+        """Send the datagrams due before the next state, then wait until the FC has read
+        them: it answers a PING only after every datagram that preceded it."""
+        limit, first = self._next_state_us(), self.sent
+        while self.sent < len(self.datagrams) and self.datagrams[self.sent][0] <= limit:
+            self.gcs_sock.sendto(self.datagrams[self.sent][1], self.fc_gcs)
+            self.sent += 1
+        if self.sent == first:
+            return
+        self._ping_seq = (self._ping_seq + 1) & 0xFFFFFFFF
+        self.gcs_sock.sendto(M.MAVLink_ping_message(0, self._ping_seq, 0, 0).pack(self._own), self.fc_gcs)
+        deadline = time.monotonic() + PROBE_TIMEOUT_S
+        while (left := deadline - time.monotonic()) > 0:
+            select.select([self.gcs_sock], [], [], left)
+            got = _receive(self.gcs_sock)
+            if got is not None and self._telemetry(got[0]):
+                return
+        self.probe_timeouts += 1
 
     def _relay(self, data: bytes, addr: tuple[str, int]) -> None:
-        if addr != self.sim:
+        if addr != self.sim:  # the FC's answer (or hello): the next state follows it
             self.fc_sim = addr
+            self._deliver_due()
             self.sim_sock.sendto(data, self.sim)
             return
         t_us = _odometry_time_us(data)
         if t_us is not None:
             self.vehicle_time_us = max(self.vehicle_time_us, t_us)
-            while self.sent < len(self.datagrams) and self.datagrams[self.sent][0] <= t_us:
-                self.gcs_sock.sendto(self.datagrams[self.sent][1], self.fc_gcs)
-                self.sent += 1
         if self.fc_sim is not None:
             self.sim_sock.sendto(data, self.fc_sim)
 
@@ -430,11 +485,12 @@ class CommandReplayer:
             failed = stack.failed()
             if failed:
                 return "; ".join(failed)
-            readable, _, _ = select.select([self.sim_sock, self.gcs_sock], [], [], 0.05)
-            if self.sim_sock in readable:
-                self._relay(*self.sim_sock.recvfrom(65535))
-            if self.gcs_sock in readable:
-                self._telemetry(self.gcs_sock.recvfrom(65535)[0])
+            select.select([self.sim_sock, self.gcs_sock], [], [], 0.05)
+            # Non-blocking reads: relaying may have drained a socket select found readable.
+            if (got := _receive(self.sim_sock)) is not None:
+                self._relay(*got)
+            if (got := _receive(self.gcs_sock)) is not None:
+                self._telemetry(got[0])
             if progress is not None and self.vehicle_time_us * 1e-6 >= shown + 0.1:
                 shown = self.vehicle_time_us * 1e-6
                 progress(shown)
@@ -618,6 +674,7 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
             ("127.0.0.1", stack.gcs_bind_port),
             ("127.0.0.1", stack.sim_port),
             datagrams,
+            sorted(r.time_us for r in log.of(Kind.STEP)),
             *_gcs_ids(datagrams),
         )
         stack.start()
@@ -664,7 +721,8 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
     lags = delivery_lags(log, new)
     on_step = sum(1 for x in lags if x == 0)
     lag_text = f"; {on_step} consumed at the logged step, max lag {max(lags, key=abs)} steps" if lags else ""
-    print(f"GCS datagrams: {replayer.sent} of {len(datagrams)} sent{lag_text}")
+    probes = f", {replayer.probe_timeouts} PING probes unanswered" if replayer.probe_timeouts else ""
+    print(f"GCS datagrams: {replayer.sent} of {len(datagrams)} sent{lag_text}{probes}")
     print(f"compared {diff.steps} steps, t = {diff.t0_s:.3f} .. {diff.t1_s:.3f} s ({wall_s:.1f} s wall)")
     p, a = diff.position, diff.attitude
     print(f"position difference: RMS {p.rms:.6g} m, max {p.max_abs:.6g} m at t = {p.time_s:.3f} s")

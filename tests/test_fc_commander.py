@@ -281,13 +281,19 @@ def test_offboard_loss_needs_timeout_in_both_clocks(vehicle_rate, wall_rate):
     assert any(sev == 4 and "offboard stream lost" in text for sev, text in r.texts)
 
 
-def test_offboard_loss_holds_the_pose_at_the_time_of_loss():
+def test_offboard_loss_brakes_smoothly_and_holds_where_it_stops():
+    """HOLD from motion: the reference starts at the vehicle's pose and velocity (no jump)
+    and comes monotonically to rest pτ·V ahead, the prefilter's stopping distance."""
     r = _offboard_rig()
     s = state((1.0, 1.0, 3.0), vel=(0.5, 0.0, 0.0))
     r.c.update(1.0, 1.0, s)
     assert r.c.mode is FlightMode.HOLD
     assert r.ref.current.pos_enu_m == (1.0, 1.0, 3.0)
-    assert r.ref.current.vel_enu_mps == (0.0, 0.0, 0.0)
+    assert r.ref.current.vel_enu_mps == (0.5, 0.0, 0.0)
+    stop_x = 1.0 + 3 / (2 * math.pi * 1.0) * 0.5  # p = 3, f_c = 1 Hz
+    xs = [r.ref.step().pos_enu_m[0] for _ in range(8000)]
+    assert all(b >= a - 1e-12 for a, b in zip(xs, xs[1:]))  # monotone: no overshoot and return
+    assert xs[-1] == pytest.approx(stop_x, abs=1e-6)
 
 
 def test_stream_kept_alive_by_accepted_targets_in_wall_time():

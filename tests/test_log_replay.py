@@ -173,3 +173,17 @@ def test_closed_loop_needs_a_gcs_command_stream(flight: FlightLog, tmp_path: Pat
     silent = FlightLog(flight.path, flight.metadata, [r for r in flight.records if r.kind != Kind.GCS_IN])
     with pytest.raises(CliError, match="no GCS command stream"):
         closed_loop(silent, {}, tmp_path)
+
+
+def test_closed_loop_flies_with_the_changed_parameter(short_flight_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "k1z"
+    proc = fofro("log", "replay", str(short_flight_log), "--closed-loop", "--param", "POS_K1_Z=25",
+                 "--out", str(out), timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "POS_K1_Z 25.0\n" in (out / "params.txt").read_text()
+    new = read_log(out / f"{short_flight_log.stem}-closedloop.mcap")
+    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]
+    pos = re.search(r"position difference: RMS ([\d.e+-]+) m, max ([\d.e+-]+) m", proc.stdout)
+    assert pos, proc.stdout
+    # A 2 % change of one gain: a different flight, but one that stays on track (tens of µm).
+    assert 0.0 < float(pos.group(2)) < 1e-2
