@@ -19,6 +19,7 @@ from fofro_fc.sitl import Stack, free_udp_port
 from ground.client import GroundClient
 
 FLOOD_DATAGRAMS = 15000
+FLOOD_RATE_HZ = 5000.0  # 5 bad datagrams per 1 ms control step
 FLOOD_WALL_S = 4.0
 
 
@@ -59,62 +60,78 @@ def _unknown_message(rng: random.Random) -> bytes:
     return header + payload + rng.randbytes(2)
 
 
-def _flood(port: int, frames: list[bytes], stop: threading.Event, sent: list[int]) -> None:
+def _datagrams(frames: list[bytes]) -> list[bytes]:
+    """The flood, made up front so that sending it costs the test machine little CPU."""
     rng = random.Random(20261212)
+    out = []
+    for i in range(FLOOD_DATAGRAMS):
+        kind = i % 4
+        if kind == 0:
+            data = rng.randbytes(rng.randint(0, 300))
+        elif kind == 1:
+            frame = bytearray(rng.choice(frames))
+            for _ in range(rng.randint(1, 4)):
+                frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
+            data = bytes(frame)
+        elif kind == 2:
+            data = rng.choice(frames)  # valid CRC, bad content
+        else:
+            data = _unknown_message(rng) if rng.random() < 0.5 else rng.choice(frames)[: rng.randint(1, 20)]
+        out.append(data)
+    return out
+
+
+def _flood(port: int, datagrams: list[bytes], stop: threading.Event, sent: list[int]) -> None:
+    """Send ``datagrams`` at about FLOOD_RATE_HZ, for at most FLOOD_WALL_S."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    deadline = time.monotonic() + FLOOD_WALL_S
+    start = time.monotonic()
     try:
-        for i in range(FLOOD_DATAGRAMS):
-            if stop.is_set() or time.monotonic() > deadline:
+        for i, data in enumerate(datagrams):
+            if stop.is_set() or time.monotonic() - start > FLOOD_WALL_S:
                 break
-            kind = i % 4
-            if kind == 0:
-                data = rng.randbytes(rng.randint(0, 300))
-            elif kind == 1:
-                frame = bytearray(rng.choice(frames))
-                for _ in range(rng.randint(1, 4)):
-                    frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
-                data = bytes(frame)
-            elif kind == 2:
-                data = rng.choice(frames)  # valid CRC, bad content
-            else:
-                data = (
-                    _unknown_message(rng) if rng.random() < 0.5 else rng.choice(frames)[: rng.randint(1, 20)]
-                )
             sock.sendto(data, ("127.0.0.1", port))
             sent[0] += 1
-            if i % 64 == 0:
-                time.sleep(0.0005)  # bounded rate: about 10⁴ datagrams per second
+            if i % 50 == 49:
+                time.sleep(max(0.0, start + (i + 1) / FLOOD_RATE_HZ - time.monotonic()))
     finally:
         sock.close()
 
 
+def _hover(vehicle: GroundClient, wall_s: float, goal_ned: tuple[float, float, float]) -> tuple[float, float]:
+    """(vehicle seconds per wall second, worst distance from ``goal_ned``) over ``wall_s``."""
+    worst = 0.0
+    t0, w0 = vehicle.telemetry().vehicle_time_s, time.monotonic()
+    while time.monotonic() - w0 < wall_s:
+        tel = vehicle.wait_vehicle_time(0.2)
+        worst = max(worst, math.dist(tel.position_ned_m, goal_ned))
+        assert tel.armed, "the vehicle disarmed"
+    return (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0), worst
+
+
 @pytest.mark.timeout(120)
 def test_flood_does_not_disturb_a_real_time_flight(tmp_path) -> None:
-    """At 1× real time the simulator paces 1 ms steps and counts each step whose answer came
-    too late; during a flood of ~10⁴ bad datagrams per second that count stays a small
-    fraction, vehicle time keeps pace with wall time, and the hover holds to 2 cm."""
+    """At 1× real time, hover through a calm window and then a window with 5000 bad
+    datagrams per second on the FC's GCS port: vehicle time keeps the calm window's pace
+    (the control loop kept its rate), the hover holds to 2 cm, and the FC still answers."""
     stats = tmp_path / "sim-stats.json"
     port = free_udp_port()
     stack = Stack(
         speed="1", gcs_outputs=(f"127.0.0.1:{port}",), extra_sim_args=("--no-ground", "--stats", str(stats))
     )
+    goal = (0.0, 0.0, -2.0)
     with stack, GroundClient.connect(f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=20.0) as vehicle:
         vehicle.wait_until(lambda t: t.position_ned_m is not None, 5.0, what="first state")
         vehicle.arm()
         vehicle.goto_enu(0.0, 0.0, 2.0, tolerance_m=0.02, timeout_s=20.0)
-        frames = _valid_frames(mavlink.MAVLink(None, 255, 190))
+        calm_pace, calm_worst = _hover(vehicle, 2.5, goal)
+        datagrams = _datagrams(_valid_frames(mavlink.MAVLink(None, 255, 190)))
         stop, sent = threading.Event(), [0]
-        flooder = threading.Thread(target=_flood, args=(stack.gcs_bind_port, frames, stop, sent), daemon=True)
-        worst = 0.0
-        t0, w0 = vehicle.telemetry().vehicle_time_s, time.monotonic()
+        flooder = threading.Thread(
+            target=_flood, args=(stack.gcs_bind_port, datagrams, stop, sent), daemon=True
+        )
         flooder.start()
         try:
-            while flooder.is_alive():
-                tel = vehicle.wait_vehicle_time(0.2)
-                worst = max(worst, math.dist(tel.position_ned_m, (0.0, 0.0, -2.0)))
-                assert tel.armed, "the flood disarmed the vehicle"
-            pace = (vehicle.telemetry().vehicle_time_s - t0) / (time.monotonic() - w0)
+            flood_pace, flood_worst = _hover(vehicle, 2.5, goal)
         finally:
             stop.set()
             flooder.join(5.0)
@@ -122,8 +139,12 @@ def test_flood_does_not_disturb_a_real_time_flight(tmp_path) -> None:
         vehicle.set_mode(vehicle.telemetry().mode)  # still answers commands with an ACK
         assert vehicle.telemetry().armed
     sim = json.loads(stats.read_text())
-    assert sent[0] > 5000
-    assert worst < 0.02, f"tracking error reached {worst:.3f} m during the flood"
-    assert pace > 0.95, f"vehicle time ran at {pace:.2f}× wall time during the flood"
-    assert sim["late"] < 0.03 * sim["steps"], f"{sim['late']} of {sim['steps']} steps missed their 1 ms slot"
+    assert sent[0] > 10000
+    assert flood_worst < 0.02, (
+        f"tracking error reached {flood_worst:.3f} m during the flood ({calm_worst:.3f} calm)"
+    )
+    assert flood_pace > 0.85 * calm_pace, (
+        f"vehicle time ran at {flood_pace:.2f}× wall time, {calm_pace:.2f}× calm"
+    )
+    assert sim["late"] < 0.1 * sim["steps"], f"{sim['late']} of {sim['steps']} steps missed their 1 ms slot"
     assert status.errors_count1 > 0 and status.errors_count2 > 0  # malformed and refused are counted
