@@ -158,10 +158,17 @@ def _double(payload: bytes) -> float:
 
 
 def first_divergence(expected: list[Output], replayed: list[Output]) -> Divergence | None:
-    for a, b in zip(expected, replayed):
+    for i, (a, b) in enumerate(zip(expected, replayed)):
         if a == b:
             continue
-        return Divergence(a.step, a.time_us * 1e-6, describe_difference(a, b))
+        what = describe_difference(a, b)
+        if a.kind != Kind.STEP:
+            # The step's own record names the quantity (F_z, Omega_11...) better than a frame.
+            step_a = _step_record(expected, i, a.step)
+            step_b = _step_record(replayed, i, a.step)
+            if step_a is not None and step_b is not None and step_a != step_b:
+                what = f"{describe_difference(step_a, step_b)} (first seen in {what})"
+        return Divergence(a.step, a.time_us * 1e-6, what)
     if len(expected) != len(replayed):
         longer, name = (expected, "log") if len(expected) > len(replayed) else (replayed, "replay")
         extra = longer[min(len(expected), len(replayed))]
@@ -170,6 +177,16 @@ def first_divergence(expected: list[Output], replayed: list[Output]) -> Divergen
             extra.time_us * 1e-6,
             f"the {name} has {abs(len(expected) - len(replayed))} more outputs, from a {extra.kind.name}",
         )
+    return None
+
+
+def _step_record(outputs: list[Output], start: int, step: int) -> Output | None:
+    """The STEP record of ``step`` at or after index ``start``."""
+    for out in outputs[start:]:
+        if out.step != step:
+            return None
+        if out.kind == Kind.STEP:
+            return out
     return None
 
 
@@ -207,5 +224,8 @@ def _frame_difference(where: str, frame_a: bytes, frame_b: bytes) -> str:
     for name in ma.get_fieldnames():
         va, vb = getattr(ma, name), getattr(mb, name)
         if va != vb:
+            if isinstance(va, list | tuple) and isinstance(vb, list | tuple) and len(va) == len(vb):
+                i = next(k for k, (x, y) in enumerate(zip(va, vb)) if x != y)
+                return f"{where} {ma.get_type()}.{name}[{i}]: log {va[i]!r}, replay {vb[i]!r}"
             return f"{where} {ma.get_type()}.{name}: log {va!r}, replay {vb!r}"
     return f"{where} {ma.get_type()} header differs (sequence {ma.get_seq()} vs {mb.get_seq()})"
