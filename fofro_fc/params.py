@@ -155,6 +155,15 @@ class Parameters:
     def as_dict(self) -> dict[str, float]:
         return dict(self._values)
 
+    def parse_value(self, name: str, text: str) -> float:
+        """``text`` as a value of parameter ``name``, checked; ParamError names both."""
+        spec = self.spec(name)
+        try:
+            value = float(text)
+        except ValueError:
+            raise ParamError(f"{name}: value {text!r} is not a number") from None
+        return spec.check(value)
+
     def load_file(self, path: str | Path) -> list[str]:
         """Load ``NAME VALUE`` lines (MAVProxy's format) or QGroundControl's tab-separated
         ``sysid compid NAME VALUE type`` lines; ``#`` starts a comment. All or nothing:
@@ -177,14 +186,9 @@ class Parameters:
             else:
                 raise ParamError(f"{path}:{number}: expected 'NAME VALUE', got {raw.strip()!r}")
             try:
-                value = float(value_text)
-            except ValueError:
-                raise ParamError(f"{path}:{number}: {name}: value {value_text!r} is not a number") from None
-            try:
-                self.spec(name).check(value)
+                updates.append((name, self.parse_value(name, value_text)))
             except ParamError as exc:
                 raise ParamError(f"{path}:{number}: {exc}") from None
-            updates.append((name, value))
         for name, value in updates:
             self.set(name, value)
         return [name for name, _ in updates]

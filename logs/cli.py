@@ -46,11 +46,7 @@ def _param_overrides(items: list[str]) -> dict[str, float]:
         if not sep:
             raise CliError(f"--param {item!r} is not NAME=VALUE")
         try:
-            number = float(value)
-        except ValueError:
-            raise CliError(f"--param {item!r}: value {value!r} is not a number") from None
-        try:
-            out[name] = table.spec(name).check(number)
+            out[name] = table.parse_value(name, value)
         except ParamError as exc:
             raise CliError(f"--param {item!r}: {exc}") from None
     return out

@@ -3,6 +3,7 @@ driven with synthetic vehicle and wall clocks; plus the PX4 custom-mode encoding
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -292,7 +293,7 @@ def test_offboard_loss_brakes_smoothly_and_holds_where_it_stops():
     assert r.ref.current.vel_enu_mps == (0.5, 0.0, 0.0)
     stop_x = 1.0 + 3 / (2 * math.pi * 1.0) * 0.5  # p = 3, f_c = 1 Hz
     xs = [r.ref.step().pos_enu_m[0] for _ in range(8000)]
-    assert all(b >= a - 1e-12 for a, b in zip(xs, xs[1:]))  # monotone: no overshoot and return
+    assert all(b >= a - 1e-12 for a, b in itertools.pairwise(xs))  # monotone: no overshoot and return
     assert xs[-1] == pytest.approx(stop_x, abs=1e-6)
 
 
