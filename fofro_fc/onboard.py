@@ -28,10 +28,12 @@ from fofro_fc.control import ControlOutput, GainError, PoseController, StsmcGain
 from fofro_fc.modes import FlightMode
 from fofro_fc.params import ParamError, Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
+from fofro_fc.quaternion import Quat, Vec3
 from fofro_fc.reference import Reference
 from fofro_fc.setpoints import Limits, TargetError, attitude_target, position_target
 from fofro_fc.telemetry import Telemetry, VehicleSnapshot
 from fofro_fc.udp_link import Address, UdpMavlink
+from fofro_fc.wire import HIL_ACTUATOR_CONTROLS, ODOMETRY
 from logs.recorder import Recorder, run_metadata
 from logs.records import BROADCAST, STEP_RECORD, Kind, encode_json, pack_address
 
@@ -189,12 +191,22 @@ class Onboard:
         """One datagram from the simulator: its newest ODOMETRY runs a control step."""
         if self.recorder is not None:
             self.recorder.record(Kind.SIM_IN, data)
+        f = ODOMETRY.unpack(data)
+        if f is not None:
+            # The hot path: a datagram that is exactly one ODOMETRY (the simulator's format).
+            self.sim.counters.messages += 1
+            self._guarded(self._on_state, f[0], f[1:4], f[4:8], f[8:11], f[11:14])
+            return
         latest = None
         for msg in self.sim.parse(data):
             if msg.get_msgId() == M.MAVLINK_MSG_ID_ODOMETRY:
                 latest = msg
         if latest is not None:
-            self._guarded(self._on_state, latest)
+            m = latest
+            self._guarded(
+                self._on_state, m.time_usec, (m.x, m.y, m.z), tuple(m.q), (m.vx, m.vy, m.vz),
+                (m.rollspeed, m.pitchspeed, m.yawspeed),
+            )  # fmt: skip
 
     def _guarded(self, handler: Callable[..., None], *args: object) -> None:
         try:
@@ -236,24 +248,24 @@ class Onboard:
 
     # -- the control step ------------------------------------------------------------------
 
-    def _on_state(self, msg: mavlink.MAVLink_message) -> None:
-        state = frames.odometry_to_state(
-            (msg.x, msg.y, msg.z), tuple(msg.q), (msg.vx, msg.vy, msg.vz),
-            (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
-        )  # fmt: skip
+    def _on_state(
+        self, time_usec: int, pos_ned_m: Vec3, q_ned_frd: Quat, vel_frd_mps: Vec3, rates_frd_radps: Vec3
+    ) -> None:
+        """An ODOMETRY's fields (DESIGN.md: NED position, FRD → NED attitude, FRD twist)."""
+        state = frames.odometry_to_state(pos_ned_m, q_ned_frd, vel_frd_mps, rates_frd_radps)
         if not math.isfinite(sum(state)) or not 0.99 < sum(v * v for v in state[6:10]) < 1.01:
             self.counters["refused"] += 1
             self.statustext(
                 M.MAV_SEVERITY_ERROR, "simulator state refused: not finite or not a unit quaternion"
             )
             return
-        if msg.time_usec == self.state_time_us and self._last_actuator_frame is not None:
+        if time_usec == self.state_time_us and self._last_actuator_frame is not None:
             # The simulator resent a state whose answer it missed: answer again, but do not
             # step again, or the integrals and the prefilter would advance twice for one dt.
             self.counters["repeated_states"] = self.counters.get("repeated_states", 0) + 1
             self._send_sim_frame(self._last_actuator_frame)
             return
-        if self.state_time_us is not None and msg.time_usec < self.state_time_us:
+        if self.state_time_us is not None and time_usec < self.state_time_us:
             self.counters["ignored"] += 1
             return
         self._last_state_wall = self.wall()
@@ -261,10 +273,10 @@ class Onboard:
             self._sim_lost_reported = False
             self.commander.failsafe = None
             self.statustext(M.MAV_SEVERITY_NOTICE, "simulator link restored")
-        self.state, self.state_time_us = state, msg.time_usec
+        self.state, self.state_time_us = state, time_usec
         if self.recorder is not None:
-            self.recorder.time_us = msg.time_usec
-        self._control_step(msg.time_usec, state)
+            self.recorder.time_us = time_usec
+        self._control_step(time_usec, state)
 
     def _control_step(self, time_us: int, state: list[float]) -> None:
         if self._param_dirty:
@@ -283,14 +295,19 @@ class Onboard:
             self.controller.reset()
             ref, out, speeds = self.reference.current, None, (0.0,) * 12
         scale = 1.0 / self.airframe.rotor_speed_max
-        self._last_actuator_frame = self._send_sim(
-            M.MAVLink_hil_actuator_controls_message(
-                time_us,
-                [w * scale for w in speeds] + [0.0] * 4,
-                M.MAV_MODE_FLAG_SAFETY_ARMED if commander.armed else 0,
-                M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
-            )
-        )
+        frame = HIL_ACTUATOR_CONTROLS.pack(
+            self.sim.mav,
+            time_us,
+            M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+            *[w * scale for w in speeds],
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            M.MAV_MODE_FLAG_SAFETY_ARMED if commander.armed else 0,
+        )  # fmt: skip; wire order: time_usec, flags, controls[16], mode
+        self._send_sim_frame(frame)
+        self._last_actuator_frame = frame
         self.steps += 1
         snap = self.snapshot
         snap.time_us, snap.state, snap.reference, snap.output = time_us, state, ref, out

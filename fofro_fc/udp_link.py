@@ -49,7 +49,10 @@ class MavlinkCodec:
         self.counters = LinkCounters()
 
     def pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        return msg.pack(self.mav)
+        """A frame with the link's next sequence number (pymavlink only counts in ``send``)."""
+        frame = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return frame
 
     def parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
         """The messages of one datagram; bad frames are counted and dropped."""
@@ -97,7 +100,7 @@ class UdpMavlink(MavlinkCodec):
             self.counters.send_errors += 1
 
     def send(self, msg: mavlink.MAVLink_message, addr: Address) -> bytes:
-        frame = msg.pack(self.mav)
+        frame = self.pack(msg)
         self.send_bytes(frame, addr)
         return frame
 

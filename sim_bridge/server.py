@@ -31,12 +31,13 @@ import math
 import select
 import socket
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fofro_fc.frames import state_to_odometry
+from fofro_fc.udp_link import split_frames
+from fofro_fc.wire import HIL_ACTUATOR_CONTROLS, ODOMETRY
 from sim_bridge.plant import RigidBodyPlant
 
 DEFAULT_PORT = 4560
@@ -55,7 +56,6 @@ RECV_BYTES = 2048
 
 _UNKNOWN_COVARIANCE = [math.nan] * 21  # MAVLink: NaN in the first element means unknown
 _ZERO_ROTORS = [0.0] * 12
-_MAV_V2, _MAV_V1 = 0xFD, 0xFE
 
 Address = tuple[str, int]
 
@@ -143,23 +143,6 @@ def open_socket(port: int, host: str = "127.0.0.1") -> socket.socket:
     return sock
 
 
-def _frames(data: bytes) -> Iterator[bytes | None]:
-    """Split a datagram into MAVLink frames by their length bytes; None for bytes that do
-    not start a frame (the rest of the datagram is then dropped)."""
-    i, n = 0, len(data)
-    while i < n:
-        magic = data[i]
-        if magic == _MAV_V2 and i + 3 <= n:
-            size = data[i + 1] + 12 + (13 if data[i + 2] & mavlink2.MAVLINK_IFLAG_SIGNED else 0)
-        elif magic == _MAV_V1 and i + 2 <= n:
-            size = data[i + 1] + 8
-        else:
-            yield None
-            return
-        yield data[i : i + size]
-        i += size
-
-
 class SimServer:
     """The sim's lockstep / paced loop over an already bound UDP socket (see module docstring).
 
@@ -196,14 +179,6 @@ class SimServer:
         self.wall_s = 0.0
         self._omega_max = plant.airframe.rotor_speed_max
         self._mav = mavlink2.MAVLink(None, srcSystem=SIM_SYSTEM_ID, srcComponent=SIM_COMPONENT_ID)
-        self._odometry = self._mav.odometry_encode(
-            time_usec=0, frame_id=mavlink2.MAV_FRAME_LOCAL_NED,
-            child_frame_id=mavlink2.MAV_FRAME_BODY_FRD, x=0.0, y=0.0, z=0.0, q=[1.0, 0.0, 0.0, 0.0],
-            vx=0.0, vy=0.0, vz=0.0, rollspeed=0.0, pitchspeed=0.0, yawspeed=0.0,
-            pose_covariance=_UNKNOWN_COVARIANCE, velocity_covariance=_UNKNOWN_COVARIANCE,
-            reset_counter=0, estimator_type=mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
-            quality=100,  # ground truth
-        )  # fmt: skip
         self._step = 0
         self._stop = False
 
@@ -314,13 +289,13 @@ class SimServer:
     # -- I/O ---------------------------------------------------------------------------------
 
     def _pack_state(self) -> bytes:
-        # One message object, refilled each step: building a fresh one with odometry_encode
-        # costs 3 µs more per step.
-        msg = self._odometry
-        msg.time_usec = self.time_usec
-        for name, value in state_to_odometry(self.plant.state).items():
-            setattr(msg, name, value)
-        return msg.pack(self._mav)
+        o = state_to_odometry(self.plant.state)
+        return ODOMETRY.pack(
+            self._mav, self.time_usec, o["x"], o["y"], o["z"], *o["q"], o["vx"], o["vy"], o["vz"],
+            o["rollspeed"], o["pitchspeed"], o["yawspeed"], *_UNKNOWN_COVARIANCE, *_UNKNOWN_COVARIANCE,
+            mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, 0, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE,
+            100,  # quality: ground truth
+        )  # fmt: skip
 
     def _send(self, packet: bytes) -> None:
         if self.peer is None:
@@ -358,10 +333,19 @@ class SimServer:
     def _accept(self, data: bytes, addr: Address) -> list[float] | None:
         """Handle one datagram; the rotor speeds if it answers the pending state, else None."""
         c = self.counters
-        for frame in _frames(data):
-            if frame is None:
-                c.malformed += 1
+        fields = HIL_ACTUATOR_CONTROLS.unpack(data)
+        if fields is not None and HIL_ACTUATOR_CONTROLS.source(data)[0] == VEHICLE_SYSTEM_ID:
+            # The hot path: one well-formed answer per datagram (the general path is below).
+            self.peer = addr
+            if fields[0] != self.time_usec:
+                c.stale += 1
                 return None
+            return self._rotor_speeds(fields[2:14])  # time_usec, flags, controls[16], mode
+        frames = split_frames(data)
+        if frames is None:
+            c.malformed += 1
+            return None
+        for frame in frames:
             try:
                 msg = self._mav.decode(bytearray(frame))
             except Exception:  # pymavlink raises MAVError, struct.error and more on bad bytes
