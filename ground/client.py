@@ -254,8 +254,9 @@ class GroundClient:
     # ----------------------------------------------------------------- lifetime
 
     @classmethod
-    def connect(cls, address: str = DEFAULT_CONNECT, *, heartbeat_timeout_s: float = 10.0,
-                **options: Any) -> GroundClient:
+    def connect(
+        cls, address: str = DEFAULT_CONNECT, *, heartbeat_timeout_s: float = 10.0, **options: Any
+    ) -> GroundClient:
         """Open the link and wait (wall seconds) for the vehicle's heartbeat; see :meth:`__init__`."""
         client = cls(address, **options)
         try:
@@ -352,8 +353,11 @@ class GroundClient:
         while not self._closing.is_set():
             # A peer that is not up (ICMP refused) may come up: keep beating.
             with suppress(OSError):
-                self._send(mavlink.MAVLink_heartbeat_message(
-                    mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+                self._send(
+                    mavlink.MAVLink_heartbeat_message(
+                        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+                    )
+                )
             self._closing.wait(self._heartbeat_period_s)
 
     def _stream_loop(self) -> None:
@@ -400,9 +404,15 @@ class GroundClient:
             with self._cond:
                 self._subscribers.remove(entry)
 
-    def _request(self, send: Callable[[int], None], is_reply: Callable[[MESSAGE], bool],
-                 reply_type: str, what: str, inbox: queue.SimpleQueue[Any],
-                 texts: list[StatusText]) -> MESSAGE:
+    def _request(
+        self,
+        send: Callable[[int], None],
+        is_reply: Callable[[MESSAGE], bool],
+        reply_type: str,
+        what: str,
+        inbox: queue.SimpleQueue[Any],
+        texts: list[StatusText],
+    ) -> MESSAGE:
         """Send (``send(attempt)``) until ``is_reply`` accepts a ``reply_type`` message.
 
         Waits ``request_timeout_s`` per attempt, ``request_retries`` resends, and collects the
@@ -425,8 +435,10 @@ class GroundClient:
                         continue
                     return item
         said = f" (the vehicle said: {texts[-1].text})" if texts else ""
-        raise VehicleTimeout(f"{what}: no {reply_type} after {self.request_retries + 1} attempts "
-                             f"of {self.request_timeout_s:g} s{said}")
+        raise VehicleTimeout(
+            f"{what}: no {reply_type} after {self.request_retries + 1} attempts "
+            f"of {self.request_timeout_s:g} s{said}"
+        )
 
     def _reason(self, inbox: queue.SimpleQueue[Any], texts: list[StatusText]) -> str | None:
         """The vehicle's STATUSTEXT explaining a refusal; it may follow the reply, so wait a bit."""
@@ -441,8 +453,9 @@ class GroundClient:
         return texts[-1].text if texts else None
 
     def _addressed_to_us(self, msg: MESSAGE) -> bool:
-        return (getattr(msg, "target_system", 0) in (0, GCS_SYSTEM_ID)
-                and getattr(msg, "target_component", 0) in (0, GCS_COMPONENT_ID))
+        return getattr(msg, "target_system", 0) in (0, GCS_SYSTEM_ID) and getattr(
+            msg, "target_component", 0
+        ) in (0, GCS_COMPONENT_ID)
 
     # ----------------------------------------------------------------- telemetry
 
@@ -474,16 +487,26 @@ class GroundClient:
                 try:
                     hb = inbox.get(timeout=timeout_s)
                 except queue.Empty:
-                    raise VehicleTimeout(f"no heartbeat from system {self.target_system} component "
-                                         f"{self.target_component} on {self.address} within "
-                                         f"{timeout_s:g} s") from None
+                    raise VehicleTimeout(
+                        f"no heartbeat from system {self.target_system} component "
+                        f"{self.target_component} on {self.address} within "
+                        f"{timeout_s:g} s"
+                    ) from None
         if hb.type != VEHICLE_TYPE or hb.autopilot != mavlink.MAV_AUTOPILOT_GENERIC:
-            raise GroundError(f"system {self.target_system} is type {hb.type}, autopilot {hb.autopilot}: "
-                              f"not the FOFRO vehicle (type {VEHICLE_TYPE}, autopilot GENERIC)")
+            raise GroundError(
+                f"system {self.target_system} is type {hb.type}, autopilot {hb.autopilot}: "
+                f"not the FOFRO vehicle (type {VEHICLE_TYPE}, autopilot GENERIC)"
+            )
         return hb
 
-    def wait_until(self, predicate: Callable[[Telemetry], bool], timeout_s: float, *,
-                   wall_timeout_s: float | None = None, what: str = "condition") -> Telemetry:
+    def wait_until(
+        self,
+        predicate: Callable[[Telemetry], bool],
+        timeout_s: float,
+        *,
+        wall_timeout_s: float | None = None,
+        what: str = "condition",
+    ) -> Telemetry:
         """Wait until ``predicate(telemetry)`` holds; return that snapshot.
 
         ``timeout_s`` is vehicle time, counted from the first time-stamped telemetry seen here.
@@ -491,8 +514,9 @@ class GroundClient:
         sure a stalled or dead vehicle cannot hang the caller. Raises :class:`VehicleTimeout`
         (or :class:`LinkLost`) naming ``what``.
         """
-        wall_deadline = time.monotonic() + (2.0 * timeout_s + 5.0 if wall_timeout_s is None
-                                            else wall_timeout_s)
+        wall_deadline = time.monotonic() + (
+            2.0 * timeout_s + 5.0 if wall_timeout_s is None else wall_timeout_s
+        )
         start_us: int | None = None
         seen = -1
         while True:
@@ -514,15 +538,23 @@ class GroundClient:
             if now_wall - last_rx > self.link_timeout_s:
                 raise LinkLost(f"{what}: nothing from the vehicle for {now_wall - last_rx:.1f} s")
             if now_wall > wall_deadline:
-                raise VehicleTimeout(f"{what}: not reached by the wall-clock safety limit "
-                                     f"(vehicle time advanced too slowly)")
+                raise VehicleTimeout(
+                    f"{what}: not reached by the wall-clock safety limit (vehicle time advanced too slowly)"
+                )
 
     def wait_vehicle_time(self, duration_s: float) -> Telemetry:
         """Let ``duration_s`` of vehicle time pass."""
-        start = self.wait_until(lambda tel: tel.vehicle_time_s is not None, self.link_timeout_s,
-                                what="vehicle time").vehicle_time_s or 0.0
-        return self.wait_until(lambda tel: (tel.vehicle_time_s or 0.0) >= start + duration_s,
-                               duration_s + 1.0, what=f"{duration_s:g} s of vehicle time")
+        start = (
+            self.wait_until(
+                lambda tel: tel.vehicle_time_s is not None, self.link_timeout_s, what="vehicle time"
+            ).vehicle_time_s
+            or 0.0
+        )
+        return self.wait_until(
+            lambda tel: (tel.vehicle_time_s or 0.0) >= start + duration_s,
+            duration_s + 1.0,
+            what=f"{duration_s:g} s of vehicle time",
+        )
 
     # ----------------------------------------------------------------- commands
 
@@ -539,13 +571,22 @@ class GroundClient:
         what = what or (entry.name if entry is not None else f"command {command}")
 
         def send(attempt: int) -> None:
-            self._send(mavlink.MAVLink_command_long_message(
-                self.target_system, self.target_component, command, attempt, *padded))
+            self._send(
+                mavlink.MAVLink_command_long_message(
+                    self.target_system, self.target_component, command, attempt, *padded
+                )
+            )
 
         texts: list[StatusText] = []
         with self._request_lock, self.subscribe("COMMAND_ACK", "STATUSTEXT") as inbox:
-            ack = self._request(send, lambda m: m.command == command and self._addressed_to_us(m),
-                                "COMMAND_ACK", what, inbox, texts)
+            ack = self._request(
+                send,
+                lambda m: m.command == command and self._addressed_to_us(m),
+                "COMMAND_ACK",
+                what,
+                inbox,
+                texts,
+            )
             if ack.result != mavlink.MAV_RESULT_ACCEPTED:
                 raise CommandRefused(what, ack.result, self._reason(inbox, texts))
         return ack
@@ -556,20 +597,33 @@ class GroundClient:
 
     def disarm(self, force: bool = False) -> None:
         """Disarm; ``force`` (param2 = 21196) also disarms in the air, which drops the vehicle."""
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_DISARM_MAGIC if force else 0.0,
-                     what="force disarm" if force else "disarm")
+        self.command(
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            0.0,
+            FORCE_DISARM_MAGIC if force else 0.0,
+            what="force disarm" if force else "disarm",
+        )
 
     def set_mode(self, mode: FlightMode) -> None:
         """MAV_CMD_DO_SET_MODE with PX4's main/sub mode. OFFBOARD needs an active stream."""
         main, sub = mode.value
-        self.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     main, sub, what=f"mode {mode.name}")
+        self.command(
+            mavlink.MAV_CMD_DO_SET_MODE,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            main,
+            sub,
+            what=f"mode {mode.name}",
+        )
 
     def set_message_interval(self, message_id: int, rate_hz: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL: ``rate_hz`` > 0 in vehicle time, 0 stops the message."""
         interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message_id, interval_us,
-                     what=f"message interval of {message_id}")
+        self.command(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            message_id,
+            interval_us,
+            what=f"message interval of {message_id}",
+        )
 
     def request_message(self, message_id: int) -> MESSAGE:
         """MAV_CMD_REQUEST_MESSAGE; return the requested message once it arrives."""
@@ -579,8 +633,9 @@ class GroundClient:
             try:
                 return inbox.get(timeout=self.request_timeout_s)
             except queue.Empty:
-                raise VehicleTimeout(f"{msg_type} accepted but not sent within "
-                                     f"{self.request_timeout_s:g} s") from None
+                raise VehicleTimeout(
+                    f"{msg_type} accepted but not sent within {self.request_timeout_s:g} s"
+                ) from None
 
     # ----------------------------------------------------------------- targets and streaming
 
@@ -605,8 +660,9 @@ class GroundClient:
     def _current_targets(self, _vehicle_time_s: float) -> Sequence[Target]:
         return tuple(self._targets.values())
 
-    def start_stream(self, rate_hz: float = 20.0, source: TargetSource | None = None,
-                     timeout_s: float | None = None) -> None:
+    def start_stream(
+        self, rate_hz: float = 20.0, source: TargetSource | None = None, timeout_s: float | None = None
+    ) -> None:
         """Stream targets at ``rate_hz`` in vehicle time; return once the first batch is sent.
 
         ``source(vehicle_time_s)`` gives the targets to send; without one, the targets set by
@@ -624,8 +680,11 @@ class GroundClient:
         self._stream_wake.set()
         if not self._stream_sent.wait(self.link_timeout_s if timeout_s is None else timeout_s):
             self.stop_stream()
-            raise VehicleTimeout(f"cannot stream: {self.stream_error}" if self.stream_error
-                                 else "cannot stream: no time-stamped telemetry from the vehicle")
+            raise VehicleTimeout(
+                f"cannot stream: {self.stream_error}"
+                if self.stream_error
+                else "cannot stream: no time-stamped telemetry from the vehicle"
+            )
 
     def stop_stream(self) -> None:
         """Stop streaming; in OFFBOARD the vehicle falls back to HOLD 0.5 s later."""
@@ -646,70 +705,115 @@ class GroundClient:
     def _require_position_target(self) -> None:
         """Without a position target, hold the current position (the vehicle needs one)."""
         if PositionTarget not in self._targets:
-            here = self.wait_until(lambda tel: tel.position_ned_m is not None, self.link_timeout_s,
-                                   what="LOCAL_POSITION_NED").position_ned_m
+            here = self.wait_until(
+                lambda tel: tel.position_ned_m is not None, self.link_timeout_s, what="LOCAL_POSITION_NED"
+            ).position_ned_m
             self._targets = {**self._targets, PositionTarget: PositionTarget(position_m=here)}
 
-    def goto_ned(self, north_m: float, east_m: float, down_m: float, yaw_rad: float | None = None, *,
-                 tolerance_m: float = 0.2, timeout_s: float = 60.0, rate_hz: float = 20.0) -> Telemetry:
+    def goto_ned(
+        self,
+        north_m: float,
+        east_m: float,
+        down_m: float,
+        yaw_rad: float | None = None,
+        *,
+        tolerance_m: float = 0.2,
+        timeout_s: float = 60.0,
+        rate_hz: float = 20.0,
+    ) -> Telemetry:
         """Fly to a NED position (m), optionally with a level attitude at heading ``yaw_rad``
         (from north, clockwise). Streams the target, engages OFFBOARD, and returns the telemetry
         once within ``tolerance_m``; the stream keeps running (see :meth:`stop_stream`).
         ``timeout_s`` is vehicle time. The vehicle must be armed.
         """
-        return self._goto(PositionTarget(position_m=(north_m, east_m, down_m), yaw_rad=yaw_rad),
-                          tolerance_m, timeout_s, rate_hz)
+        return self._goto(
+            PositionTarget(position_m=(north_m, east_m, down_m), yaw_rad=yaw_rad),
+            tolerance_m,
+            timeout_s,
+            rate_hz,
+        )
 
-    def goto_enu(self, east_m: float, north_m: float, up_m: float, yaw_enu_rad: float | None = None,
-                 **options: Any) -> Telemetry:
+    def goto_enu(
+        self, east_m: float, north_m: float, up_m: float, yaw_enu_rad: float | None = None, **options: Any
+    ) -> Telemetry:
         """:meth:`goto_ned` taking an ENU position (m) and heading (from east, counter-clockwise)."""
         return self._goto(PositionTarget.from_enu((east_m, north_m, up_m), yaw_enu_rad), **options)
 
-    def _goto(self, target: PositionTarget, tolerance_m: float = 0.2, timeout_s: float = 60.0,
-              rate_hz: float = 20.0) -> Telemetry:
+    def _goto(
+        self, target: PositionTarget, tolerance_m: float = 0.2, timeout_s: float = 60.0, rate_hz: float = 20.0
+    ) -> Telemetry:
         goal = target.position_m
         assert goal is not None
         self.set_position_target(target)
         self.engage_offboard(rate_hz)
         return self.wait_until(
             lambda tel: tel.position_ned_m is not None and math.dist(tel.position_ned_m, goal) <= tolerance_m,
-            timeout_s, what=f"goto NED {goal}")
+            timeout_s,
+            what=f"goto NED {goal}",
+        )
 
-    def attitude_ned_frd(self, q_ned_frd: Quat, body_rates_frd_radps: Vec3 | None = None, *,
-                         tolerance_rad: float = 0.05, timeout_s: float = 30.0,
-                         rate_hz: float = 20.0) -> Telemetry:
+    def attitude_ned_frd(
+        self,
+        q_ned_frd: Quat,
+        body_rates_frd_radps: Vec3 | None = None,
+        *,
+        tolerance_rad: float = 0.05,
+        timeout_s: float = 30.0,
+        rate_hz: float = 20.0,
+    ) -> Telemetry:
         """Hold the attitude ``q_ned_frd`` (body FRD → NED, scalar first) at the current position
         target (or here, if none). Streams, engages OFFBOARD, and returns once the attitude is
         within ``tolerance_rad``; ``timeout_s`` is vehicle time. The vehicle must be armed.
         """
-        return self._attitude(AttitudeTarget(q_ned_frd, body_rates_frd_radps),
-                              tolerance_rad, timeout_s, rate_hz)
+        return self._attitude(
+            AttitudeTarget(q_ned_frd, body_rates_frd_radps), tolerance_rad, timeout_s, rate_hz
+        )
 
-    def attitude_euler123_enu(self, phi_rad: float, theta_rad: float, psi_rad: float,
-                              **options: Any) -> Telemetry:
+    def attitude_euler123_enu(
+        self, phi_rad: float, theta_rad: float, psi_rad: float, **options: Any
+    ) -> Telemetry:
         """:meth:`attitude_ned_frd` from the paper's Euler 1-2-3 angles of FLU in ENU (rad)."""
         return self._attitude(AttitudeTarget.from_euler123_enu(phi_rad, theta_rad, psi_rad), **options)
 
-    def _attitude(self, target: AttitudeTarget, tolerance_rad: float = 0.05, timeout_s: float = 30.0,
-                  rate_hz: float = 20.0) -> Telemetry:
+    def _attitude(
+        self,
+        target: AttitudeTarget,
+        tolerance_rad: float = 0.05,
+        timeout_s: float = 30.0,
+        rate_hz: float = 20.0,
+    ) -> Telemetry:
         self._require_position_target()
         self.set_attitude_target(target)
         self.engage_offboard(rate_hz)
         return self.wait_until(
-            lambda tel: tel.q_ned_frd is not None
-            and angle_between(tel.q_ned_frd, target.q_ned_frd) <= tolerance_rad,
-            timeout_s, what=f"attitude {target.q_ned_frd}")
+            lambda tel: (
+                tel.q_ned_frd is not None and angle_between(tel.q_ned_frd, target.q_ned_frd) <= tolerance_rad
+            ),
+            timeout_s,
+            what=f"attitude {target.q_ned_frd}",
+        )
 
     # ----------------------------------------------------------------- parameters
 
-    def _param_request(self, name: str, message: Callable[[], MESSAGE], what: str,
-                       refused: Callable[[MESSAGE], str | None] | None = None) -> MESSAGE:
+    def _param_request(
+        self,
+        name: str,
+        message: Callable[[], MESSAGE],
+        what: str,
+        refused: Callable[[MESSAGE], str | None] | None = None,
+    ) -> MESSAGE:
         """Send until a PARAM_VALUE for ``name`` comes back; ``refused(reply)`` returns an error
         text if the reply shows a refusal, raised as :class:`ParamError` with the reason."""
         texts: list[StatusText] = []
         with self._request_lock, self.subscribe("PARAM_VALUE", "STATUSTEXT") as inbox:
-            reply = self._request(lambda _attempt: self._send(message()),
-                                  lambda m: m.param_id == name, "PARAM_VALUE", what, inbox, texts)
+            reply = self._request(
+                lambda _attempt: self._send(message()),
+                lambda m: m.param_id == name,
+                "PARAM_VALUE",
+                what,
+                inbox,
+                texts,
+            )
             error = refused(reply) if refused is not None else None
             if error is not None:
                 reason = self._reason(inbox, texts)
@@ -726,7 +830,8 @@ class GroundClient:
             try:
                 version = self.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
                 self._param_bytewise = bool(
-                    version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+                    version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                )
             except GroundError:
                 self._param_bytewise = False
         return self._param_bytewise
@@ -738,9 +843,13 @@ class GroundClient:
     def param_get(self, name: str) -> params.ParamValue:
         """A parameter's value (PARAM_REQUEST_READ); int for integer types, float otherwise."""
         _check_param_name(name)
-        reply = self._param_request(name, lambda: mavlink.MAVLink_param_request_read_message(
-            self.target_system, self.target_component, name.encode(), -1),
-            f"param get {name}")
+        reply = self._param_request(
+            name,
+            lambda: mavlink.MAVLink_param_request_read_message(
+                self.target_system, self.target_component, name.encode(), -1
+            ),
+            f"param get {name}",
+        )
         return self._decode(reply)
 
     def param_set(self, name: str, value: params.ParamValue) -> params.ParamValue:
@@ -762,9 +871,14 @@ class GroundClient:
             got = params.decode_value(reply.param_value, reply.param_type, bytewise)
             return None if got == expected else f"param set {name} = {value} refused: the vehicle kept {got}"
 
-        reply = self._param_request(name, lambda: mavlink.MAVLink_param_set_message(
-            self.target_system, self.target_component, name.encode(), wire, param_type),
-            f"param set {name}", refused)
+        reply = self._param_request(
+            name,
+            lambda: mavlink.MAVLink_param_set_message(
+                self.target_system, self.target_component, name.encode(), wire, param_type
+            ),
+            f"param set {name}",
+            refused,
+        )
         return self._decode(reply)
 
     def param_list(self) -> dict[str, params.ParamValue]:
@@ -790,12 +904,17 @@ class GroundClient:
                 if not missing:
                     break
                 for index in missing:
-                    self._send(mavlink.MAVLink_param_request_read_message(
-                        self.target_system, self.target_component, b"", index))
+                    self._send(
+                        mavlink.MAVLink_param_request_read_message(
+                            self.target_system, self.target_component, b"", index
+                        )
+                    )
         missing = [] if count is None else [i for i in range(count) if i not in received]
         if missing:
-            raise ParamError(f"param list incomplete: {len(missing)} of {count} missing "
-                             f"(indices {missing[:10]}{'…' if len(missing) > 10 else ''})")
+            raise ParamError(
+                f"param list incomplete: {len(missing)} of {count} missing "
+                f"(indices {missing[:10]}{'…' if len(missing) > 10 else ''})"
+            )
         return {received[i].param_id: self._decode(received[i]) for i in range(len(received))}
 
 

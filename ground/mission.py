@@ -39,8 +39,10 @@ _STATE_TYPES = ("LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_QUA
 
 def paper_targets(t_s: float) -> tuple[Target, Target]:
     """The offboard targets of mission time ``t_s`` (s): P_d of (73) and θ_d of (74)."""
-    return (PositionTarget.from_enu(position_command_enu_m(t_s)),
-            AttitudeTarget.from_euler123_enu(*euler_command_rad(t_s)))
+    return (
+        PositionTarget.from_enu(position_command_enu_m(t_s)),
+        AttitudeTarget.from_euler123_enu(*euler_command_rad(t_s)),
+    )
 
 
 def _lerp(a: tuple[float, ...], b: tuple[float, ...], w: float) -> tuple[float, ...]:
@@ -55,9 +57,11 @@ def _nlerp(a: tuple[float, ...], b: tuple[float, ...], w: float) -> tuple[float,
     return tuple(x / n for x in q)
 
 
-def value_at(samples: Sequence[Sample], t_us: int,
-             interpolate: Callable[[tuple[float, ...], tuple[float, ...], float], tuple[float, ...]]
-             ) -> tuple[float, ...] | None:
+def value_at(
+    samples: Sequence[Sample],
+    t_us: int,
+    interpolate: Callable[[tuple[float, ...], tuple[float, ...], float], tuple[float, ...]],
+) -> tuple[float, ...] | None:
     """The value of time-sorted ``samples`` at ``t_us``: exact if stamped so, else interpolated
     between its neighbours when they are at most 50 ms apart, else None."""
     i = bisect.bisect_left(samples, t_us, key=lambda s: s[0])
@@ -71,10 +75,12 @@ def value_at(samples: Sequence[Sample], t_us: int,
     return interpolate(v0, v1, (t_us - t0) / (t1 - t0))
 
 
-def tracking_errors(states: Sequence[Sample], targets: Sequence[Sample],
-                    error: Callable[[tuple[float, ...], tuple[float, ...]], float],
-                    interpolate: Callable[[tuple[float, ...], tuple[float, ...], float], tuple[float, ...]]
-                    ) -> list[tuple[int, float]]:
+def tracking_errors(
+    states: Sequence[Sample],
+    targets: Sequence[Sample],
+    error: Callable[[tuple[float, ...], tuple[float, ...]], float],
+    interpolate: Callable[[tuple[float, ...], tuple[float, ...], float], tuple[float, ...]],
+) -> list[tuple[int, float]]:
     """``(t_us, error(state, target at t_us))`` for each state sample that has a target."""
     ordered = sorted(targets, key=lambda s: s[0])
     out = []
@@ -85,10 +91,12 @@ def tracking_errors(states: Sequence[Sample], targets: Sequence[Sample],
     return out
 
 
-def error_stats(errors: Sequence[tuple[float, float]], after_s: float = SUMMARY_AFTER_S
-                ) -> dict[str, float | int | None]:
+def error_stats(
+    errors: Sequence[tuple[float, float]], after_s: float = SUMMARY_AFTER_S
+) -> dict[str, float | int | None]:
     """RMS and max of ``(t_s, error)`` pairs over all and over ``t ≥ after_s`` (keys as in
     ``fofro paper``'s summary.json); None where there are no samples."""
+
     def rms_max(values: list[float]) -> tuple[float | None, float | None]:
         if not values:
             return None, None
@@ -96,8 +104,13 @@ def error_stats(errors: Sequence[tuple[float, float]], after_s: float = SUMMARY_
 
     rms, peak = rms_max([e for _, e in errors])
     rms_late, peak_late = rms_max([e for t, e in errors if t >= after_s])
-    return {"rms": rms, "max": peak, f"rms_after_{after_s:g}s": rms_late,
-            f"max_after_{after_s:g}s": peak_late, "samples": len(errors)}
+    return {
+        "rms": rms,
+        "max": peak,
+        f"rms_after_{after_s:g}s": rms_late,
+        f"max_after_{after_s:g}s": peak_late,
+        "samples": len(errors),
+    }
 
 
 def _drain(inbox: queue.SimpleQueue[Any], t0_us: int) -> dict[str, list[Sample]]:
@@ -117,9 +130,14 @@ def _drain(inbox: queue.SimpleQueue[Any], t0_us: int) -> dict[str, list[Sample]]
     return out
 
 
-def fly_paper_mission(client: GroundClient, *, duration_s: float = DURATION_S,
-                      rate_hz: float = DEFAULT_RATE_HZ, disarm: bool = False,
-                      progress: Callable[[float], None] | None = None) -> dict[str, object]:
+def fly_paper_mission(
+    client: GroundClient,
+    *,
+    duration_s: float = DURATION_S,
+    rate_hz: float = DEFAULT_RATE_HZ,
+    disarm: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, object]:
     """Fly Section VI from HOLD at the origin and return the tracking summary.
 
     Arms if disarmed, streams the targets at ``rate_hz`` (vehicle time), switches to OFFBOARD,
@@ -134,8 +152,12 @@ def fly_paper_mission(client: GroundClient, *, duration_s: float = DURATION_S,
         return paper_targets(0.0 if t0_us is None else max(0.0, vehicle_time_s - t0_us / 1e6))
 
     # A vehicle that has just started may have no state yet, and would refuse to arm.
-    client.wait_until(lambda tel: tel.position_ned_m is not None, timeout_s=READY_TIMEOUT_S,
-                      wall_timeout_s=READY_TIMEOUT_S, what="vehicle state (LOCAL_POSITION_NED)")
+    client.wait_until(
+        lambda tel: tel.position_ned_m is not None,
+        timeout_s=READY_TIMEOUT_S,
+        wall_timeout_s=READY_TIMEOUT_S,
+        what="vehicle state (LOCAL_POSITION_NED)",
+    )
     if not client.telemetry().armed:
         client.arm()
     faster_clock = rate_hz > TELEMETRY_RATE_HZ
@@ -160,13 +182,16 @@ def fly_paper_mission(client: GroundClient, *, duration_s: float = DURATION_S,
                 client.set_message_interval(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, TELEMETRY_RATE_HZ)
 
     samples = _drain(inbox, t0_us)
-    position = tracking_errors(samples["LOCAL_POSITION_NED"], samples["POSITION_TARGET_LOCAL_NED"],
-                               math.dist, _lerp)
-    attitude = tracking_errors(samples["ATTITUDE_QUATERNION"], samples["ATTITUDE_TARGET"],
-                               angle_between, _nlerp)
+    position = tracking_errors(
+        samples["LOCAL_POSITION_NED"], samples["POSITION_TARGET_LOCAL_NED"], math.dist, _lerp
+    )
+    attitude = tracking_errors(
+        samples["ATTITUDE_QUATERNION"], samples["ATTITUDE_TARGET"], angle_between, _nlerp
+    )
     if not position or not attitude:
-        raise GroundError("no tracking samples: the vehicle sent no state/target telemetry "
-                          "during the mission")
+        raise GroundError(
+            "no tracking samples: the vehicle sent no state/target telemetry during the mission"
+        )
 
     def in_mission_s(errors: list[tuple[int, float]]) -> list[tuple[float, float]]:
         return [((t - t0_us) / 1e6, e) for t, e in errors]
@@ -182,24 +207,30 @@ def fly_paper_mission(client: GroundClient, *, duration_s: float = DURATION_S,
     }
 
 
-def _fly(client: GroundClient, t0_s: float, duration_s: float,
-         progress: Callable[[float], None] | None) -> None:
+def _fly(
+    client: GroundClient, t0_s: float, duration_s: float, progress: Callable[[float], None] | None
+) -> None:
     """Wait out the mission in vehicle time, failing fast if the vehicle leaves OFFBOARD."""
     seen_offboard = False
     mission_t = 0.0
     while mission_t < duration_s:
         until = min(duration_s, mission_t + 0.5)
         tel = client.wait_until(
-            lambda tel, until=until, seen=seen_offboard: (tel.vehicle_time_s or 0.0) - t0_s >= until
-            or (seen and tel.mode is not FlightMode.OFFBOARD),
-            timeout_s=1.0, what=f"mission time {until:g} s")
+            lambda tel, until=until, seen=seen_offboard: (
+                (tel.vehicle_time_s or 0.0) - t0_s >= until or (seen and tel.mode is not FlightMode.OFFBOARD)
+            ),
+            timeout_s=1.0,
+            what=f"mission time {until:g} s",
+        )
         mission_t = (tel.vehicle_time_s or 0.0) - t0_s
         # Right after the switch a heartbeat may still show HOLD: count only from OFFBOARD on.
         if tel.mode is FlightMode.OFFBOARD:
             seen_offboard = True
         elif seen_offboard:
             reason = "; ".join(s.text for s in client.statustexts()[-3:])
-            raise GroundError(f"vehicle left OFFBOARD at mission time {mission_t:.2f} s"
-                              + (f" ({reason})" if reason else ""))
+            raise GroundError(
+                f"vehicle left OFFBOARD at mission time {mission_t:.2f} s"
+                + (f" ({reason})" if reason else "")
+            )
         if progress is not None:
             progress(min(mission_t, duration_s))

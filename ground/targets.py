@@ -17,16 +17,26 @@ from fofro_fc import frames
 from fofro_fc.quaternion import Quat, Vec3, euler123_to_quat, norm, quat_to_euler123
 from fofro_fc.setpoints import QUATERNION_NORM_TOLERANCE
 
-_POSITION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
-_VELOCITY_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-_ACCELERATION_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                        | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                        | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-_BODY_RATES_IGNORE = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                      | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                      | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+_POSITION_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
+_VELOCITY_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)
+_ACCELERATION_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
+_BODY_RATES_IGNORE = (
+    mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+)
 _FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD)
 
 
@@ -82,8 +92,10 @@ class PositionTarget:
     @classmethod
     def from_enu(cls, position_enu_m: Vec3, yaw_enu_rad: float | None = None) -> PositionTarget:
         """A LOCAL_NED position target from an ENU position (m) and optional ENU heading (rad)."""
-        return cls(position_m=frames.enu_to_ned(position_enu_m),
-                   yaw_rad=None if yaw_enu_rad is None else yaw_enu_to_ned(yaw_enu_rad))
+        return cls(
+            position_m=frames.enu_to_ned(position_enu_m),
+            yaw_rad=None if yaw_enu_rad is None else yaw_enu_to_ned(yaw_enu_rad),
+        )
 
     @property
     def type_mask(self) -> int:
@@ -101,15 +113,31 @@ class PositionTarget:
             mask |= mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
         return mask
 
-    def message(self, time_boot_ms: int, target_system: int, target_component: int
-                ) -> mavlink.MAVLink_set_position_target_local_ned_message:
+    def message(
+        self, time_boot_ms: int, target_system: int, target_component: int
+    ) -> mavlink.MAVLink_set_position_target_local_ned_message:
         """The message; ignored fields are sent as 0 (a receiver must not read them)."""
         x, y, z = self.position_m or (0.0, 0.0, 0.0)
         vx, vy, vz = self.velocity_mps or (0.0, 0.0, 0.0)
         ax, ay, az = self.acceleration_mps2 or (0.0, 0.0, 0.0)
         return mavlink.MAVLink_set_position_target_local_ned_message(
-            time_boot_ms, target_system, target_component, self.frame, self.type_mask,
-            x, y, z, vx, vy, vz, ax, ay, az, self.yaw_rad or 0.0, self.yaw_rate_radps or 0.0)
+            time_boot_ms,
+            target_system,
+            target_component,
+            self.frame,
+            self.type_mask,
+            x,
+            y,
+            z,
+            vx,
+            vy,
+            vz,
+            ax,
+            ay,
+            az,
+            self.yaw_rad or 0.0,
+            self.yaw_rate_radps or 0.0,
+        )
 
 
 @dataclass(frozen=True)
@@ -152,12 +180,21 @@ class AttitudeTarget:
             mask |= _BODY_RATES_IGNORE
         return mask
 
-    def message(self, time_boot_ms: int, target_system: int, target_component: int
-                ) -> mavlink.MAVLink_set_attitude_target_message:
+    def message(
+        self, time_boot_ms: int, target_system: int, target_component: int
+    ) -> mavlink.MAVLink_set_attitude_target_message:
         rates = self.body_rates_frd_radps or (0.0, 0.0, 0.0)
         return mavlink.MAVLink_set_attitude_target_message(
-            time_boot_ms, target_system, target_component, self.type_mask, list(self.q_ned_frd),
-            rates[0], rates[1], rates[2], 0.0)
+            time_boot_ms,
+            target_system,
+            target_component,
+            self.type_mask,
+            list(self.q_ned_frd),
+            rates[0],
+            rates[1],
+            rates[2],
+            0.0,
+        )
 
 
 Target = PositionTarget | AttitudeTarget

@@ -117,7 +117,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 f"fofro sim: listening on udp 127.0.0.1:{sock.getsockname()[1]}, {pacing}, "
                 f"airframe {plant.airframe.name}, ground {'on' if plant.contact else 'off'}, "
                 f"disturbances {'+'.join(parts) or 'off'}",
-                file=sys.stderr, flush=True,
+                file=sys.stderr,
+                flush=True,
             )
         server.run()
     finally:
@@ -141,36 +142,66 @@ def register(sub: argparse._SubParsersAction) -> None:
         "that answer it. Stops on SIGINT/SIGTERM or after --duration, with a one-line summary "
         "of the link counters on stderr.",
     )
-    p.add_argument("--port", type=_port, default=DEFAULT_PORT,
-                   help="UDP port on 127.0.0.1; 0 picks a free one, shown at start "
-                   "(default: %(default)s)")
+    p.add_argument(
+        "--port",
+        type=_port,
+        default=DEFAULT_PORT,
+        help="UDP port on 127.0.0.1; 0 picks a free one, shown at start (default: %(default)s)",
+    )
     pace = p.add_mutually_exclusive_group()
-    pace.add_argument("--speed", type=_speed, default=None, metavar="{max,N}",
-                      help="'max': lockstep as fast as possible (default); N: paced at N× real "
-                      "time, holding the last command when an answer is late")
-    pace.add_argument("--realtime", dest="speed", action="store_const", const=1.0,
-                      help="same as --speed 1")
-    p.add_argument("--timeout", type=positive_float, default=DEFAULT_RESEND_TIMEOUT_S * 1000.0,
-                   metavar="MS", help="lockstep: resend the state after this many wall-clock ms "
-                   "without an answer (default: %(default)g)")
+    pace.add_argument(
+        "--speed",
+        type=_speed,
+        default=None,
+        metavar="{max,N}",
+        help="'max': lockstep as fast as possible (default); N: paced at N× real "
+        "time, holding the last command when an answer is late",
+    )
+    pace.add_argument("--realtime", dest="speed", action="store_const", const=1.0, help="same as --speed 1")
+    p.add_argument(
+        "--timeout",
+        type=positive_float,
+        default=DEFAULT_RESEND_TIMEOUT_S * 1000.0,
+        metavar="MS",
+        help="lockstep: resend the state after this many wall-clock ms "
+        "without an answer (default: %(default)g)",
+    )
     p.add_argument("--airframe", metavar="FILE.toml", help="plant airframe (default: the paper's)")
-    p.add_argument("--scenario", choices=("paper",),
-                   help="'paper': the Section VI conditions: no ground, start at the origin, "
-                   "level, disturbances (76) on")
-    p.add_argument("--init-ned", type=_triple, metavar="N,E,D",
-                   help="initial centre of mass, LOCAL_NED, m (default: resting on the ground at "
-                   "the origin; the origin itself without ground)")
-    p.add_argument("--init-euler", type=_triple, default=(0.0, 0.0, 90.0), metavar="R,P,Y",
-                   help="initial roll,pitch,yaw of body FRD in NED, degrees (default: 0,0,90, "
-                   "the paper's attitude: nose east)")
+    p.add_argument(
+        "--scenario",
+        choices=("paper",),
+        help="'paper': the Section VI conditions: no ground, start at the origin, "
+        "level, disturbances (76) on",
+    )
+    p.add_argument(
+        "--init-ned",
+        type=_triple,
+        metavar="N,E,D",
+        help="initial centre of mass, LOCAL_NED, m (default: resting on the ground at "
+        "the origin; the origin itself without ground)",
+    )
+    p.add_argument(
+        "--init-euler",
+        type=_triple,
+        default=(0.0, 0.0, 90.0),
+        metavar="R,P,Y",
+        help="initial roll,pitch,yaw of body FRD in NED, degrees (default: 0,0,90, "
+        "the paper's attitude: nose east)",
+    )
     p.add_argument("--no-sinusoids", action="store_true", help="drop the sinusoids of (76)")
     p.add_argument("--no-drag", action="store_true", help="drop the drag term of (76)")
     p.add_argument("--no-disturbances", action="store_true", help="drop all of (76)")
     p.add_argument("--no-ground", action="store_true", help="no ground plane (free flight)")
-    p.add_argument("--duration", type=positive_float, metavar="S",
-                   help="stop after S seconds of sim time (default: run until stopped)")
-    p.add_argument("--stats", metavar="FILE.json",
-                   help="write the counters and step-period statistics as JSON at exit")
-    p.add_argument("--quiet", action="store_true",
-                   help="no start line and no exit summary on stderr (see --stats)")
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="stop after S seconds of sim time (default: run until stopped)",
+    )
+    p.add_argument(
+        "--stats", metavar="FILE.json", help="write the counters and step-period statistics as JSON at exit"
+    )
+    p.add_argument(
+        "--quiet", action="store_true", help="no start line and no exit summary on stderr (see --stats)"
+    )
     p.set_defaults(func=cmd_sim)

@@ -133,9 +133,7 @@ class ContactModel:
         c20, c21, c22 = to_dcm(q)[2]  # C(Q) of eq. (1): body offset r rises by C[2]·r
         return z_m + min(c20 * x + c21 * y + c22 * z for x, y, z in self.corners_flu_m)
 
-    def wrench(
-        self, z_m: float, vel_enu_mps: Vec3, q: Quat, omega_flu_radps: Vec3
-    ) -> Wrench | None:
+    def wrench(self, z_m: float, vel_enu_mps: Vec3, q: Quat, omega_flu_radps: Vec3) -> Wrench | None:
         """Contact force (ENU, N) and torque about the centre of mass (body FLU, N·m), or
         None when no corner touches. ``q`` need not be exactly unit (RK4 stage states).
 

@@ -184,8 +184,14 @@ class RigidBodyPlant:
         return new
 
     def _derivative(
-        self, t: float, y: Sequence[float], k: Sequence[float], c: float,
-        specific_force: Vec3, torque: Vec3, z: float | None,
+        self,
+        t: float,
+        y: Sequence[float],
+        k: Sequence[float],
+        c: float,
+        specific_force: Vec3,
+        torque: Vec3,
+        z: float | None,
     ) -> tuple[float, ...]:
         """d/dt of the RK4 stage state ``y + c·k``, with ``y = (V, Q, H)`` and H = Jω,
         for a body force per unit mass and a body torque held over the step; ``z`` is the

@@ -26,8 +26,11 @@ def sitl_stack(request: pytest.FixtureRequest) -> Iterator[tuple[Stack, int]]:
     marker = request.node.get_closest_marker("sim_args")
     speed = request.node.get_closest_marker("sitl_speed")
     gcs_port = free_udp_port()
-    stack = Stack(speed=speed.args[0] if speed else "max", gcs_outputs=(f"127.0.0.1:{gcs_port}",),
-                  extra_sim_args=tuple(marker.args) if marker else ())
+    stack = Stack(
+        speed=speed.args[0] if speed else "max",
+        gcs_outputs=(f"127.0.0.1:{gcs_port}",),
+        extra_sim_args=tuple(marker.args) if marker else (),
+    )
     stack.start()
     try:
         yield stack, gcs_port

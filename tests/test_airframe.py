@@ -111,9 +111,7 @@ def test_load_toml_file_equals_from_mapping(tmp_path):
 # ---------------------------------------------------------------- Γ₀ and Γ
 
 
-@pytest.mark.parametrize(
-    "params", [(0.5, 0.3, 0.35, 0.15), (1.7, 0.02, 0.2, 0.6), (0.01, 0.9, 1.3, 0.05)]
-)
+@pytest.mark.parametrize("params", [(0.5, 0.3, 0.35, 0.15), (1.7, 0.02, 0.2, 0.6), (0.01, 0.9, 1.3, 0.05)])
 def test_gamma0_matches_eq3_eq4_for_random_rotor_speeds(params):
     ct, cm, l1, l2 = params
     af = airframe.from_mapping(

@@ -78,7 +78,11 @@ def test_equals_independent_minimum_energy_linprog():
     w = random_wrenches(300, seed=11)
     for row in w:
         res = linprog(
-            np.ones(12), A_eq=G0, b_eq=row, bounds=[(0.0, None)] * 12, method="highs",
+            np.ones(12),
+            A_eq=G0,
+            b_eq=row,
+            bounds=[(0.0, None)] * 12,
+            method="highs",
             options={"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
         )
         assert res.status == 0, res.message

@@ -201,9 +201,7 @@ def test_k1_squared_below_4_k2_warns_naming_the_gain():
     rho = position_disturbance_bound(AF, (1.0, 1.0, 1.0))
     with pytest.warns(GainConditionWarning, match=r"pos\.k1\[2\] = 20\.0 violates \(61\)"):
         problems = gains.check_conditions(rho, "61")
-    assert problems == [
-        "gain pos.k1[2] = 20.0 violates (61): needs k1² > 4·k2 = 600"
-    ]
+    assert problems == ["gain pos.k1[2] = 20.0 violates (61): needs k1² > 4·k2 = 600"]
 
 
 def test_both_conditions_on_one_axis_give_two_warnings():

@@ -48,8 +48,9 @@ class Gcs:
     def command(self, command, *params, target=(1, 1), use_int=False):
         p = list(params) + [0.0] * (7 - len(params))
         if use_int:
-            msg = M.MAVLink_command_int_message(*target, M.MAV_FRAME_GLOBAL, command, 0, 0, *p[:4],
-                                                int(p[4]), int(p[5]), p[6])
+            msg = M.MAVLink_command_int_message(
+                *target, M.MAV_FRAME_GLOBAL, command, 0, 0, *p[:4], int(p[4]), int(p[5]), p[6]
+            )
         else:
             msg = M.MAVLink_command_long_message(*target, command, 0, *p)
         self.send(msg)
@@ -98,9 +99,13 @@ class Bench:
         self.gcs_out = _socket()  # the configured telemetry output (like QGC's 14550)
         self.params = params or Parameters()
         self.fc = Onboard(
-            airframe.paper(), self.params,
-            OnboardConfig(sim_address=self.sim.getsockname(), gcs_bind=("127.0.0.1", 0),
-                          gcs_outputs=(self.gcs_out.getsockname(),)),
+            airframe.paper(),
+            self.params,
+            OnboardConfig(
+                sim_address=self.sim.getsockname(),
+                gcs_bind=("127.0.0.1", 0),
+                gcs_outputs=(self.gcs_out.getsockname(),),
+            ),
             wall_clock=lambda: self.wall,
         )
         self.gcs = Gcs(self)
@@ -114,9 +119,21 @@ class Bench:
     def odometry(self, state=None, time_us=None):
         f = frames.state_to_odometry(state or self.state)
         return M.MAVLink_odometry_message(
-            self.time_us if time_us is None else time_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD,
-            f["x"], f["y"], f["z"], list(f["q"]), f["vx"], f["vy"], f["vz"],
-            f["rollspeed"], f["pitchspeed"], f["yawspeed"], [math.nan] * 21, [math.nan] * 21,
+            self.time_us if time_us is None else time_us,
+            M.MAV_FRAME_LOCAL_NED,
+            M.MAV_FRAME_BODY_FRD,
+            f["x"],
+            f["y"],
+            f["z"],
+            list(f["q"]),
+            f["vx"],
+            f["vy"],
+            f["vz"],
+            f["rollspeed"],
+            f["pitchspeed"],
+            f["yawspeed"],
+            [math.nan] * 21,
+            [math.nan] * 21,
         )
 
     def step(self, n=1, state=None):
@@ -222,8 +239,11 @@ def test_arm_param1_neither_0_nor_1_denied(flying):
 
 def test_set_mode_needs_custom_mode_enabled(flying):
     g = flying.gcs
-    g.send(M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))
+    g.send(
+        M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     [ack] = g.command(M.MAV_CMD_DO_SET_MODE, 1.0 * M.MAV_MODE_FLAG_SAFETY_ARMED, 6, 0)
     assert ack.result == M.MAV_RESULT_DENIED
     assert flying.fc.commander.mode is FlightMode.HOLD
@@ -443,16 +463,22 @@ def test_telemetry_goes_to_the_configured_output_in_vehicle_time(flying):
 
 def test_position_target_before_any_state_refused(bench):
     g = bench.gcs
-    g.send(M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))
+    g.send(
+        M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert any("no vehicle state" in t for t in g.texts())
     assert not bench.fc.commander.offboard_streaming(0.0, bench.wall)
 
 
 def test_refused_target_does_not_keep_the_stream_alive(flying):
     g = flying.gcs
-    g.send(M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, math.nan, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0))
+    g.send(
+        M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, math.nan, 0, -2, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert any("x = nan" in t for t in g.texts())
     [ack] = g.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0)
     assert ack.result == M.MAV_RESULT_DENIED
@@ -462,7 +488,8 @@ def test_offboard_flight_to_z_minus_2_ned_climbs(flying):
     """End to end in process: LOCAL_NED z = −2 is 2 m up in the reference the controller gets."""
     g = flying.gcs
     msg = M.MAVLink_set_position_target_local_ned_message(
-        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 1.0, 0.5, -2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+        0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 1.0, 0.5, -2.0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     g.send(msg)
     [ack] = g.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0)
     assert ack.result == M.MAV_RESULT_ACCEPTED
@@ -487,8 +514,6 @@ def test_sys_status_reports_malformed_frames(flying):
     flying.gcs.command(M.MAV_CMD_REQUEST_MESSAGE, float(M.MAVLINK_MSG_ID_SYS_STATUS))
     [status] = flying.gcs.take("SYS_STATUS")
     assert status.errors_comm >= 3
-
-
 
 
 def test_resent_state_is_answered_without_a_second_control_step(flying):

@@ -43,8 +43,20 @@ def test_expected_parameters_exist_with_documented_defaults():
     assert p["MIS_TAKEOFF_ALT"] == 2.5
     assert p["REF_ORDER"] == 3
     assert p["REF_POS_FC_HZ"] == 1.0
-    for name in ("ATT_C", "ATT_K1_X", "ATT_K2_Z", "POS_K1_Y", "POS_C_Z", "COM_DL_LOSS_T", "TGT_MAX_VEL",
-                 "TGT_MAX_DIST", "TGT_MAX_ACC", "TGT_MAX_RATE", "MPC_LAND_SPEED", "COM_SIM_LOSS_T"):
+    for name in (
+        "ATT_C",
+        "ATT_K1_X",
+        "ATT_K2_Z",
+        "POS_K1_Y",
+        "POS_C_Z",
+        "COM_DL_LOSS_T",
+        "TGT_MAX_VEL",
+        "TGT_MAX_DIST",
+        "TGT_MAX_ACC",
+        "TGT_MAX_RATE",
+        "MPC_LAND_SPEED",
+        "COM_SIM_LOSS_T",
+    ):
         assert name in list(p)
 
 
@@ -126,8 +138,9 @@ def test_check_property(value):
 
 def test_load_mavproxy_format_with_comments(tmp_path):
     f = tmp_path / "p.parm"
-    f.write_text("# saved by MAVProxy\n\nCOM_OF_LOSS_T 1.5\nMIS_TAKEOFF_ALT   4.0  # climb more\n"
-                 "REF_ORDER 4\n")
+    f.write_text(
+        "# saved by MAVProxy\n\nCOM_OF_LOSS_T 1.5\nMIS_TAKEOFF_ALT   4.0  # climb more\nREF_ORDER 4\n"
+    )
     p = Parameters()
     assert p.load_file(f) == ["COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "REF_ORDER"]
     assert (p["COM_OF_LOSS_T"], p["MIS_TAKEOFF_ALT"], p["REF_ORDER"]) == (1.5, 4.0, 4.0)

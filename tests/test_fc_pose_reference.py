@@ -124,8 +124,10 @@ def test_configure_continues_without_a_jump():
     before = run(gen, 0.4)[-1]
     gen.configure(4, 0.5, 2.0)
     after = gen.step()
-    assert np.linalg.norm(np.subtract(after.pos_enu_m, before.pos_enu_m)) < 2 * DT * np.linalg.norm(
-        before.vel_enu_mps) + 1e-12
+    assert (
+        np.linalg.norm(np.subtract(after.pos_enu_m, before.pos_enu_m))
+        < 2 * DT * np.linalg.norm(before.vel_enu_mps) + 1e-12
+    )
     assert after.vel_enu_mps == pytest.approx(before.vel_enu_mps, rel=1e-9)
     assert angle_between(after.q_d, before.q_d) < 2 * DT * np.linalg.norm(before.omega_d_radps) + 1e-12
     assert after.omega_d_radps == pytest.approx(before.omega_d_radps, rel=1e-6)
@@ -180,12 +182,21 @@ def check_attitude_run(start_q, target_q, q, w, wd, dt):
         ("pitch +90 with yaw", euler123_to_quat(0.0, 0.0, 1.0), euler123_to_quat(0.3, math.pi / 2, -2.0)),
         ("upside down", (1.0, 0.0, 0.0, 0.0), axis_angle((1.0, 0.0, 0.0), math.pi)),
         ("upside down from yawed", axis_angle((0.0, 0.0, 1.0), 0.8), euler123_to_quat(math.pi, 0.0, 0.8)),
-        ("yaw +179 to -179", axis_angle((0.0, 0.0, 1.0), math.radians(179)),
-         axis_angle((0.0, 0.0, 1.0), math.radians(-179))),
-        ("yaw -179 to +179", axis_angle((0.0, 0.0, 1.0), math.radians(-179)),
-         axis_angle((0.0, 0.0, 1.0), math.radians(179))),
-        ("through pitch 90", euler123_to_quat(0.0, math.radians(80), 0.0),
-         euler123_to_quat(0.0, math.radians(100), 0.0)),
+        (
+            "yaw +179 to -179",
+            axis_angle((0.0, 0.0, 1.0), math.radians(179)),
+            axis_angle((0.0, 0.0, 1.0), math.radians(-179)),
+        ),
+        (
+            "yaw -179 to +179",
+            axis_angle((0.0, 0.0, 1.0), math.radians(-179)),
+            axis_angle((0.0, 0.0, 1.0), math.radians(179)),
+        ),
+        (
+            "through pitch 90",
+            euler123_to_quat(0.0, math.radians(80), 0.0),
+            euler123_to_quat(0.0, math.radians(100), 0.0),
+        ),
     ],
 )
 def test_attitude_targets_singularity_free(name, start, target):

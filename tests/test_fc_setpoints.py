@@ -35,8 +35,15 @@ ATT_IGNORE = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 REST = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
 
-def sp(mask, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), yaw=0.0, yaw_rate=0.0,
-       frame=M.MAV_FRAME_LOCAL_NED):
+def sp(
+    mask,
+    pos=(0.0, 0.0, 0.0),
+    vel=(0.0, 0.0, 0.0),
+    acc=(0.0, 0.0, 0.0),
+    yaw=0.0,
+    yaw_rate=0.0,
+    frame=M.MAV_FRAME_LOCAL_NED,
+):
     return M.MAVLink_set_position_target_local_ned_message(
         0, 1, 1, frame, mask, *pos, *vel, *acc, yaw, yaw_rate
     )
@@ -62,12 +69,21 @@ def close(a, b, tol=1e-12):
 def test_mask_constants_match_the_mavlink_spec():
     x = M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
     assert x | M.POSITION_TARGET_TYPEMASK_Z_IGNORE == POS
-    assert VEL == (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                   | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
-    assert ACC == (M.POSITION_TARGET_TYPEMASK_AX_IGNORE | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                   | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
-    assert RATE_IGNORE == (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                           | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE | YAW_RATE_ONLY_IGNORED)
+    assert VEL == (
+        M.POSITION_TARGET_TYPEMASK_VX_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    )
+    assert ACC == (
+        M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    )
+    assert RATE_IGNORE == (
+        M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+        | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        | YAW_RATE_ONLY_IGNORED
+    )
     assert POSITION_ONLY == 0x0DF8
 
 
@@ -82,8 +98,9 @@ def test_gcs_z_minus_20_in_local_ned_is_20_m_altitude():
 
 
 def test_position_only_ignores_garbage_in_ignored_fields():
-    msg = sp(POSITION_ONLY, pos=(1.0, 2.0, -3.0), vel=(NAN, INF, -INF), acc=(NAN, NAN, NAN), yaw=NAN,
-             yaw_rate=NAN)
+    msg = sp(
+        POSITION_ONLY, pos=(1.0, 2.0, -3.0), vel=(NAN, INF, -INF), acc=(NAN, NAN, NAN), yaw=NAN, yaw_rate=NAN
+    )
     t = position_target(msg, REST, LIMITS)
     close(t.pos_enu_m, (2.0, 1.0, 3.0))
     assert t.vel_enu_mps is None and t.acc_enu_mps2 is None and t.q_level is None
@@ -97,8 +114,9 @@ def test_position_and_velocity():
 
 
 def test_position_velocity_acceleration():
-    t = position_target(sp(POS_VEL_ACC, pos=(1.0, 2.0, -3.0), vel=(0.5, -1.5, 2.0), acc=(1.0, 2.0, 3.0)),
-                        REST, LIMITS)
+    t = position_target(
+        sp(POS_VEL_ACC, pos=(1.0, 2.0, -3.0), vel=(0.5, -1.5, 2.0), acc=(1.0, 2.0, 3.0)), REST, LIMITS
+    )
     close(t.acc_enu_mps2, (2.0, 1.0, -3.0))
     close(t.vel_enu_mps, (-1.5, 0.5, -2.0))
 
@@ -146,8 +164,11 @@ def test_body_frd_position_is_offset_along_body_axes():
     close(t.pos_enu_m, (12.0, 19.0, 2.0))
     # The same vehicle yawed to face north (+90° about ENU z): forward = north.
     q_north = axis_angle((0.0, 0.0, 1.0), math.pi / 2)
-    t = position_target(sp(POSITION_ONLY, pos=(2.0, 1.0, 3.0), frame=M.MAV_FRAME_BODY_FRD),
-                        state_at((10.0, 20.0, 5.0), q_north), LIMITS)
+    t = position_target(
+        sp(POSITION_ONLY, pos=(2.0, 1.0, 3.0), frame=M.MAV_FRAME_BODY_FRD),
+        state_at((10.0, 20.0, 5.0), q_north),
+        LIMITS,
+    )
     close(t.pos_enu_m, (11.0, 22.0, 2.0), 1e-12)
 
 

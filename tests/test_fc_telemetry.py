@@ -23,8 +23,10 @@ ORIGIN = (47.397742, 8.545594, 488.0)
 ZERO3 = (0.0, 0.0, 0.0)
 REST = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 FIFTY_HZ = [
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    M.MAVLINK_MSG_ID_ATTITUDE_TARGET, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
 ]
 ONE_HZ = [M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE]
@@ -36,7 +38,9 @@ def make(prearm=True, state=None):
     commander = Commander(params, ref, lambda s, t: None)
     tel = Telemetry(commander, ORIGIN, lambda: prearm)
     snap = VehicleSnapshot(
-        time_us=0, state=state or list(REST), reference=ref.current,
+        time_us=0,
+        state=state or list(REST),
+        reference=ref.current,
         output=ControlOutput((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tuple(float(i + 1) for i in range(12))),
         counters={"malformed": 3, "refused": 2, "ignored": 1},
     )
@@ -129,8 +133,12 @@ def test_without_state_only_state_free_messages_are_built():
     tel, snap, _ = make()
     snap.state = None
     counts = count(tel, snap, 1.0)
-    assert set(counts) == {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS,
-                           M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_HOME_POSITION}
+    assert set(counts) == {
+        M.MAVLINK_MSG_ID_HEARTBEAT,
+        M.MAVLINK_MSG_ID_SYS_STATUS,
+        M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        M.MAVLINK_MSG_ID_HOME_POSITION,
+    }
 
 
 # -- builders -----------------------------------------------------------------------------------
@@ -256,9 +264,13 @@ def test_extended_sys_state_and_autopilot_version():
     e = pack(tel.extended_sys_state(snap))
     assert e.landed_state == M.MAV_LANDED_STATE_ON_GROUND
     v = pack(tel.autopilot_version(snap))
-    for cap in (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2, M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-                M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET, M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
-                M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT):
+    for cap in (
+        M.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+        M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
+        M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
+        M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+    ):
         assert v.capabilities & cap
     assert not v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # honest: no missions yet
 

@@ -30,8 +30,9 @@ def heartbeat() -> bytes:
 
 
 def command(n: int) -> bytes:
-    return M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, float(n), 0, 0, 0, 0, 0, 0
-                                          ).pack(GCS)
+    return M.MAVLink_command_long_message(
+        1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, float(n), 0, 0, 0, 0, 0, 0
+    ).pack(GCS)
 
 
 def drain(a: UdpMavlink, expect_datagrams: int, timeout: float = 1.0):
@@ -141,8 +142,12 @@ def test_send_and_pack_use_our_identity(link):
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("127.0.0.1:4560", ("127.0.0.1", 4560)), ("localhost:0", ("localhost", 0)),
-     ("::1:14550", ("::1", 14550)), ("host:65535", ("host", 65535))],
+    [
+        ("127.0.0.1:4560", ("127.0.0.1", 4560)),
+        ("localhost:0", ("localhost", 0)),
+        ("::1:14550", ("::1", 14550)),
+        ("host:65535", ("host", 65535)),
+    ],
 )
 def test_parse_address(text, expected):
     assert parse_address(text) == expected
@@ -150,9 +155,15 @@ def test_parse_address(text, expected):
 
 @pytest.mark.parametrize(
     "text,fragment",
-    [("127.0.0.1", "not HOST:PORT"), (":4560", "not HOST:PORT"), ("host:", "is not a number"),
-     ("host:abc", "'abc' is not a number"), ("host:65536", "65536 is out of range"),
-     ("host:-1", "-1 is out of range"), ("", "not HOST:PORT")],
+    [
+        ("127.0.0.1", "not HOST:PORT"),
+        (":4560", "not HOST:PORT"),
+        ("host:", "is not a number"),
+        ("host:abc", "'abc' is not a number"),
+        ("host:65536", "65536 is out of range"),
+        ("host:-1", "-1 is out of range"),
+        ("", "not HOST:PORT"),
+    ],
 )
 def test_parse_address_errors_name_the_text(text, fragment):
     with pytest.raises(ValueError) as info:

@@ -156,7 +156,9 @@ def test_state_to_odometry_fields_and_round_trip(parts):
         (odo["rollspeed"], odo["pitchspeed"], odo["yawspeed"]), (rates[0], -rates[1], -rates[2])
     )
     back = frames.odometry_to_state(
-        (odo["x"], odo["y"], odo["z"]), tuple(q_ned), (odo["vx"], odo["vy"], odo["vz"]),
+        (odo["x"], odo["y"], odo["z"]),
+        tuple(q_ned),
+        (odo["vx"], odo["vy"], odo["vz"]),
         (odo["rollspeed"], odo["pitchspeed"], odo["yawspeed"]),
     )
     assert len(back) == 13

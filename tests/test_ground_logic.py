@@ -25,6 +25,7 @@ finite = st.floats(-1e4, 1e4)
 
 # --------------------------------------------------------------------------- type masks
 
+
 def test_position_only_mask_is_the_well_known_3576() -> None:
     # 0b1101_1111_1000: velocity, acceleration, yaw and yaw rate ignored (PX4/ArduPilot docs).
     assert PositionTarget(position_m=(1.0, 2.0, -3.0)).type_mask == 3576
@@ -35,11 +36,13 @@ def test_velocity_only_mask_is_3527() -> None:
 
 
 def test_position_velocity_acceleration_and_yaw_use_their_fields() -> None:
-    t = PositionTarget(position_m=(0, 0, -1), velocity_mps=(1, 0, 0), acceleration_mps2=(0, 0, 0),
-                       yaw_rad=0.5)
+    t = PositionTarget(
+        position_m=(0, 0, -1), velocity_mps=(1, 0, 0), acceleration_mps2=(0, 0, 0), yaw_rad=0.5
+    )
     assert t.type_mask == mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     assert PositionTarget(position_m=(0, 0, 0), yaw_rate_radps=0.1).type_mask == (
-        3576 & ~mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+        3576 & ~mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    )
 
 
 def test_ignored_fields_are_sent_as_zero_and_frame_kept() -> None:
@@ -49,14 +52,17 @@ def test_ignored_fields_are_sent_as_zero_and_frame_kept() -> None:
     assert msg.coordinate_frame == mavlink.MAV_FRAME_BODY_FRD and msg.time_boot_ms == 1234
 
 
-@pytest.mark.parametrize("kwargs", [
-    {},
-    {"position_m": (0.0, math.nan, 0.0)},
-    {"velocity_mps": (math.inf, 0.0, 0.0)},
-    {"position_m": (0.0, 0.0, 0.0), "yaw_rad": math.nan},
-    {"position_m": (0.0, 0.0)},
-    {"position_m": (0.0, 0.0, 0.0), "frame": mavlink.MAV_FRAME_GLOBAL},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"position_m": (0.0, math.nan, 0.0)},
+        {"velocity_mps": (math.inf, 0.0, 0.0)},
+        {"position_m": (0.0, 0.0, 0.0), "yaw_rad": math.nan},
+        {"position_m": (0.0, 0.0)},
+        {"position_m": (0.0, 0.0, 0.0), "frame": mavlink.MAV_FRAME_GLOBAL},
+    ],
+)
 def test_bad_position_targets_are_refused_before_sending(kwargs: dict) -> None:
     with pytest.raises(ValueError):
         PositionTarget(**kwargs)
@@ -76,6 +82,7 @@ def test_non_unit_or_non_finite_quaternions_are_refused(q: tuple) -> None:
 
 
 # --------------------------------------------------------------------------- modes
+
 
 @pytest.mark.parametrize("mode", list(FlightMode))
 def test_mode_custom_mode_round_trip(mode: FlightMode) -> None:
@@ -100,6 +107,7 @@ def test_unknown_custom_mode_reads_as_none() -> None:
 
 
 # --------------------------------------------------------------------------- frames
+
 
 @given(angles, st.floats(-1.5, 1.5), angles)
 def test_euler123_enu_target_is_the_same_rotation_in_ned(phi: float, theta: float, psi: float) -> None:
@@ -132,11 +140,14 @@ def test_altitude_sign() -> None:
     assert PositionTarget.from_enu((0.0, 0.0, 20.0)).position_m == (0.0, 0.0, -20.0)
 
 
-@pytest.mark.parametrize(("text", "expected"), [
-    ("udpin:127.0.0.1:14550", ("udpin", "127.0.0.1", 14550)),
-    ("udpout:localhost:14540", ("udpout", "localhost", 14540)),
-    ("udpin:127.0.0.1:0", ("udpin", "127.0.0.1", 0)),
-])
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("udpin:127.0.0.1:14550", ("udpin", "127.0.0.1", 14550)),
+        ("udpout:localhost:14540", ("udpout", "localhost", 14540)),
+        ("udpin:127.0.0.1:0", ("udpin", "127.0.0.1", 0)),
+    ],
+)
 def test_parse_address(text: str, expected: tuple) -> None:
     assert parse_address(text) == expected
 
@@ -149,6 +160,7 @@ def test_parse_address_refuses(text: str) -> None:
 
 # --------------------------------------------------------------------------- parameter values
 
+
 def _wire(value: float) -> float:
     """What a float32 field reads back as."""
     return struct.unpack("<f", struct.pack("<f", value))[0]
@@ -160,8 +172,11 @@ def test_real32_round_trip(value: float) -> None:
     assert params.decode_value(_wire(wire), mavlink.MAV_PARAM_TYPE_REAL32, bytewise=False) == value
 
 
-@given(st.integers(-(2**31), 2**31 - 1).filter(lambda v: not (-8388607 <= v <= -4194305)
-                                                and not (2139095041 <= v <= 2143289343)))
+@given(
+    st.integers(-(2**31), 2**31 - 1).filter(
+        lambda v: not (-8388607 <= v <= -4194305) and not (2139095041 <= v <= 2143289343)
+    )
+)
 def test_int32_bytewise_round_trip(value: int) -> None:
     wire = params.encode_value(value, mavlink.MAV_PARAM_TYPE_INT32, bytewise=True)
     assert params.decode_value(_wire(wire), mavlink.MAV_PARAM_TYPE_INT32, bytewise=True) == value
@@ -177,26 +192,32 @@ def test_int32_c_cast_round_trip(value: int) -> None:
 def test_bytewise_is_the_integer_bit_pattern() -> None:
     wire = params.encode_value(5, mavlink.MAV_PARAM_TYPE_INT32, bytewise=True)
     assert struct.pack("<f", wire) == struct.pack("<i", 5)
-    assert params.encode_value(200, mavlink.MAV_PARAM_TYPE_UINT8, bytewise=True) == struct.unpack(
-        "<f", bytes([200, 0, 0, 0]))[0]
+    assert (
+        params.encode_value(200, mavlink.MAV_PARAM_TYPE_UINT8, bytewise=True)
+        == struct.unpack("<f", bytes([200, 0, 0, 0]))[0]
+    )
 
 
-@pytest.mark.parametrize(("value", "param_type", "bytewise", "match"), [
-    (math.nan, mavlink.MAV_PARAM_TYPE_REAL32, False, "finite"),
-    (1e39, mavlink.MAV_PARAM_TYPE_REAL32, False, "range"),
-    (2.5, mavlink.MAV_PARAM_TYPE_INT32, False, "integer"),
-    (2**31, mavlink.MAV_PARAM_TYPE_INT32, True, "range"),
-    (300, mavlink.MAV_PARAM_TYPE_UINT8, False, "range"),
-    (2**24 + 1, mavlink.MAV_PARAM_TYPE_INT32, False, "not exact"),
-    (-5_000_000, mavlink.MAV_PARAM_TYPE_INT32, True, "bytewise"),
-    (1, mavlink.MAV_PARAM_TYPE_REAL64, False, "unsupported"),
-])
+@pytest.mark.parametrize(
+    ("value", "param_type", "bytewise", "match"),
+    [
+        (math.nan, mavlink.MAV_PARAM_TYPE_REAL32, False, "finite"),
+        (1e39, mavlink.MAV_PARAM_TYPE_REAL32, False, "range"),
+        (2.5, mavlink.MAV_PARAM_TYPE_INT32, False, "integer"),
+        (2**31, mavlink.MAV_PARAM_TYPE_INT32, True, "range"),
+        (300, mavlink.MAV_PARAM_TYPE_UINT8, False, "range"),
+        (2**24 + 1, mavlink.MAV_PARAM_TYPE_INT32, False, "not exact"),
+        (-5_000_000, mavlink.MAV_PARAM_TYPE_INT32, True, "bytewise"),
+        (1, mavlink.MAV_PARAM_TYPE_REAL64, False, "unsupported"),
+    ],
+)
 def test_unencodable_values_are_refused(value: float, param_type: int, bytewise: bool, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         params.encode_value(value, param_type, bytewise)
 
 
 # --------------------------------------------------------------------------- paper mission logic
+
 
 def test_paper_targets_follow_73_74_in_ned() -> None:
     pos, att = paper_targets(1.0)

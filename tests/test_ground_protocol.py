@@ -60,8 +60,13 @@ class ScriptedVehicle:
     gcs_port: int | None = None  # where to send; None: answer whoever sends (udpout clients)
     speed: float = 10.0
     on_command: CommandScript = lambda peer, msg, attempt: ACCEPT
-    params: dict[str, Param] = field(default_factory=lambda: {
-        "ATT_K1": Param(2.0), "POS_K1": Param(1.5), "COM_MODE": Param(3.0, M.MAV_PARAM_TYPE_INT32)})
+    params: dict[str, Param] = field(
+        default_factory=lambda: {
+            "ATT_K1": Param(2.0),
+            "POS_K1": Param(1.5),
+            "COM_MODE": Param(3.0, M.MAV_PARAM_TYPE_INT32),
+        }
+    )
     refuse_params: set[str] = field(default_factory=set)
     drop_list_indices: set[int] = field(default_factory=set)
     echo_targets: bool = False
@@ -127,8 +132,16 @@ class ScriptedVehicle:
 
     def _heartbeat(self) -> None:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        self.mav.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_DODECAROTOR, M.MAV_AUTOPILOT_GENERIC, base,
-                                                  self.mode.custom_mode, M.MAV_STATE_ACTIVE, 3))
+        self.mav.send(
+            M.MAVLink_heartbeat_message(
+                M.MAV_TYPE_DODECAROTOR,
+                M.MAV_AUTOPILOT_GENERIC,
+                base,
+                self.mode.custom_mode,
+                M.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
 
     def _telemetry(self) -> None:
         ms = self.time_us // 1000
@@ -136,8 +149,11 @@ class ScriptedVehicle:
             self.mode = FlightMode.HOLD
             self.statustext("offboard stream lost: HOLD")
         self.mav.send(M.MAVLink_local_position_ned_message(ms, *self.position_ned, 0.0, 0.0, 0.0))
-        self.mav.send(M.MAVLink_position_target_local_ned_message(
-            ms, M.MAV_FRAME_LOCAL_NED, 3576, *self.position_ned, 0, 0, 0, 0, 0, 0, 0, 0))
+        self.mav.send(
+            M.MAVLink_position_target_local_ned_message(
+                ms, M.MAV_FRAME_LOCAL_NED, 3576, *self.position_ned, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
         self.mav.send(M.MAVLink_attitude_quaternion_message(ms, *self.q, 0.0, 0.0, 0.0))
         self.mav.send(M.MAVLink_attitude_target_message(ms, 71, list(self.q), 0.0, 0.0, 0.0, 0.0))
 
@@ -150,8 +166,11 @@ class ScriptedVehicle:
                 result, text = answer
                 if text:
                     self.statustext(text)
-                self.mav.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0,
-                                                            msg.get_srcSystem(), msg.get_srcComponent()))
+                self.mav.send(
+                    M.MAVLink_command_ack_message(
+                        msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                    )
+                )
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.last_target_us = self.time_us
             if self.echo_targets:
@@ -194,8 +213,9 @@ class ScriptedVehicle:
     def _param_value(self, name: str) -> None:
         names = list(self.params)
         p = self.params[name]
-        self.mav.send(M.MAVLink_param_value_message(name.encode(), p.value, p.param_type,
-                                                    len(names), names.index(name)))
+        self.mav.send(
+            M.MAVLink_param_value_message(name.encode(), p.value, p.param_type, len(names), names.index(name))
+        )
 
 
 @pytest.fixture
@@ -224,6 +244,7 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> None:
 
 
 # --------------------------------------------------------------------------- link, heartbeat, time
+
 
 def test_heartbeat_identity_and_vehicle_time(link) -> None:
     peer, client = link()
@@ -276,8 +297,11 @@ def test_garbage_and_other_systems_are_ignored(link) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         other = M.MAVLink(None, 7, 1)
-        for data in (b"\xfd\x09garbage", bytes(range(256)),
-                     M.MAVLink_local_position_ned_message(5, 9.0, 9.0, 9.0, 0, 0, 0).pack(other)):
+        for data in (
+            b"\xfd\x09garbage",
+            bytes(range(256)),
+            M.MAVLink_local_position_ned_message(5, 9.0, 9.0, 9.0, 0, 0, 0).pack(other),
+        ):
             sock.sendto(data, ("127.0.0.1", client.local_port))
         client.wait_vehicle_time(0.2)
         assert client.telemetry().position_ned_m == (0.0, 0.0, 0.0)
@@ -287,6 +311,7 @@ def test_garbage_and_other_systems_are_ignored(link) -> None:
 
 
 # --------------------------------------------------------------------------- commands
+
 
 def test_arm_disarm_and_force_magic(link) -> None:
     peer, client = link()
@@ -329,6 +354,7 @@ def test_in_progress_waits_without_resending(link) -> None:
             for result in (M.MAV_RESULT_IN_PROGRESS, M.MAV_RESULT_ACCEPTED):
                 time.sleep(0.2)
                 peer.mav.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, 255, 190))
+
         threading.Thread(target=later, daemon=True).start()
         return M.MAV_RESULT_IN_PROGRESS, None
 
@@ -352,12 +378,17 @@ def test_set_mode_sends_px4_numbers(link) -> None:
     client.set_mode(FlightMode.LAND)
     cmd = peer.of_type("COMMAND_LONG")[-1]
     assert (cmd.command, cmd.param1, cmd.param2, cmd.param3) == (
-        M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4.0, 6.0)
+        M.MAV_CMD_DO_SET_MODE,
+        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        4.0,
+        6.0,
+    )
     tel = client.wait_until(lambda t: t.mode is FlightMode.LAND, 3.0)
     assert tel.mode is FlightMode.LAND
 
 
 # --------------------------------------------------------------------------- streaming and offboard
+
 
 def test_stream_rate_is_in_vehicle_time(link) -> None:
     peer, client = link(speed=10.0)
@@ -367,8 +398,11 @@ def test_stream_rate_is_in_vehicle_time(link) -> None:
     client.wait_vehicle_time(2.0)
     client.stop_stream()
     end = client.vehicle_time_s
-    stamps = [m.time_boot_ms / 1000 for m in peer.of_type("SET_POSITION_TARGET_LOCAL_NED")
-              if start <= m.time_boot_ms / 1000 <= end]
+    stamps = [
+        m.time_boot_ms / 1000
+        for m in peer.of_type("SET_POSITION_TARGET_LOCAL_NED")
+        if start <= m.time_boot_ms / 1000 <= end
+    ]
     # 25 Hz of vehicle time over ~2 s, although 2 s of vehicle time took only ~0.2 s of wall time.
     assert 45 <= len(stamps) <= 53
     msg = peer.of_type("SET_POSITION_TARGET_LOCAL_NED")[-1]
@@ -420,6 +454,7 @@ def test_stream_without_telemetry_fails_clearly(link) -> None:
 
 # --------------------------------------------------------------------------- waiting
 
+
 def test_wait_until_vehicle_time_timeout(link) -> None:
     _peer, client = link(speed=10.0)
     start = time.monotonic()
@@ -438,6 +473,7 @@ def test_wait_until_wall_safety_and_link_loss(link) -> None:
 
 
 # --------------------------------------------------------------------------- parameters
+
 
 def test_param_get_set_and_types(link) -> None:
     peer, client = link()
@@ -472,6 +508,7 @@ def test_param_list_rerequests_missing_indices(link) -> None:
 
 
 # --------------------------------------------------------------------------- mission and CLI
+
 
 def test_paper_mission_plumbing(link) -> None:
     peer, client = link(echo_targets=True, speed=20.0)

@@ -81,8 +81,10 @@ class MavProxy:
             if match := regex.search(line):
                 return match
         tail = "\n".join(self.transcript[-40:])
-        pytest.fail(f"MAVProxy did not print /{pattern}/ within {timeout_s} s "
-                    f"(exit code {self.proc.poll()}); its output:\n{tail}")
+        pytest.fail(
+            f"MAVProxy did not print /{pattern}/ within {timeout_s} s "
+            f"(exit code {self.proc.poll()}); its output:\n{tail}"
+        )
 
     def stop(self) -> int:
         """EOF on stdin ends MAVProxy's input loop; SIGTERM, then SIGKILL, by PID if it lingers."""
@@ -111,8 +113,9 @@ class Peer:
     KINDS = ("HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT")
 
     def __init__(self, port: int) -> None:
-        self.mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
-                                              source_component=191)
+        self.mav = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=254, source_component=191
+        )
         self.mav.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.messages: queue.Queue[object] = queue.Queue()
         self._stop = threading.Event()
@@ -163,10 +166,16 @@ def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
         mavproxy.expect(r"Detected vehicle 1:1", 20.0)
         mavproxy.expect(rf"Mode\({HOLD}\)>")
         mavproxy.send("status HEARTBEAT")
-        m = mavproxy.expect(r"HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : (\d+), "
-                            r"custom_mode : (\d+)")
+        m = mavproxy.expect(
+            r"HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : (\d+), "
+            r"custom_mode : (\d+)"
+        )
         assert [int(g) for g in m.groups()] == [
-            M.MAV_TYPE_DODECAROTOR, M.MAV_AUTOPILOT_GENERIC, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, HOLD]
+            M.MAV_TYPE_DODECAROTOR,
+            M.MAV_AUTOPILOT_GENERIC,
+            M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            HOLD,
+        ]
 
         # The full parameter list over the PARAM protocol, then saved and read back.
         mavproxy.send("param fetch")
@@ -178,7 +187,8 @@ def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
         mavproxy.expect(rf"Saved {len(SPECS)} parameters to {re.escape(str(saved))}$")
         values = dict(line.split() for line in saved.read_text().splitlines() if line.strip())
         assert {name: float(v) for name, v in values.items()} == pytest.approx(
-            {spec.name: float(spec.default) for spec in SPECS})
+            {spec.name: float(spec.default) for spec in SPECS}
+        )
         mavproxy.send("param show MIS_TAKEOFF_ALT")
         mavproxy.expect(r"MIS_TAKEOFF_ALT\s+2\.5")
 
@@ -186,8 +196,10 @@ def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
         mavproxy.send("param set MIS_TAKEOFF_ALT 3.5")
         value = peer.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MIS_TAKEOFF_ALT")
         assert value.param_value == pytest.approx(3.5) and value.param_type == M.MAV_PARAM_TYPE_REAL32
-        assert (value.param_count, value.param_index) == (len(SPECS), [s.name for s in SPECS].index(
-            "MIS_TAKEOFF_ALT"))
+        assert (value.param_count, value.param_index) == (
+            len(SPECS),
+            [s.name for s in SPECS].index("MIS_TAKEOFF_ALT"),
+        )
 
         # Arm: the FC's ACK, its STATUSTEXT, MAVProxy's armed notice, and the vehicle's heartbeat.
         mavproxy.send("arm throttle")

@@ -99,9 +99,12 @@ async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
         t0 = time.monotonic()
         pv = await _first(
             drone.telemetry.position_velocity_ned(),
-            lambda p: abs(p.position.down_m + ALTITUDE_M) < TOLERANCE_M
-            and abs(p.position.north_m) < TOLERANCE_M and abs(p.position.east_m) < TOLERANCE_M
-            and abs(p.velocity.down_m_s) < 0.1,
+            lambda p: (
+                abs(p.position.down_m + ALTITUDE_M) < TOLERANCE_M
+                and abs(p.position.north_m) < TOLERANCE_M
+                and abs(p.position.east_m) < TOLERANCE_M
+                and abs(p.velocity.down_m_s) < 0.1
+            ),
             "LOCAL_POSITION_NED at the target",
         )
         climb_wall_s = time.monotonic() - t0

@@ -130,8 +130,11 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
         ack = gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
         assert ack.result == M.MAV_RESULT_ACCEPTED, ack
 
-        hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1
-                      and m.custom_mode == OFFBOARD, 10.0, vehicle_s=5.0)
+        hb = gcs.wait(
+            lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.custom_mode == OFFBOARD,
+            10.0,
+            vehicle_s=5.0,
+        )
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
@@ -143,8 +146,10 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
 
         t0 = time.monotonic()
         pos = gcs.wait(arrived, 40.0, vehicle_s=30.0)
-        print(f"arrived at {pos.x:.3f},{pos.y:.3f},{pos.z:.3f} after {time.monotonic() - t0:.1f} s wall, "
-              f"t = {pos.time_boot_ms / 1000:.1f} s vehicle")
+        print(
+            f"arrived at {pos.x:.3f},{pos.y:.3f},{pos.z:.3f} after {time.monotonic() - t0:.1f} s wall, "
+            f"t = {pos.time_boot_ms / 1000:.1f} s vehicle"
+        )
 
         # It stays there: 1 s of vehicle time later it is still within tolerance, still OFFBOARD.
         settle_until = pos.time_boot_ms + 1000

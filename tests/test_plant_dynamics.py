@@ -49,9 +49,7 @@ def test_wrench_from_rotor_speeds_is_gamma0_omega_squared():
         force, torque = plant.wrench(tuple(omega))
         expected = g0 @ omega**2
         np.testing.assert_allclose((*force, *torque), expected, atol=1e-12 * np.abs(expected).max())
-        np.testing.assert_allclose(
-            (*force, *torque), wrench_eq3_eq4(omega, 0.5, 0.3, 0.35, 0.15), atol=1e-11
-        )
+        np.testing.assert_allclose((*force, *torque), wrench_eq3_eq4(omega, 0.5, 0.3, 0.35, 0.15), atol=1e-11)
     with pytest.raises(ValueError, match="12 rotor speeds"):
         plant.wrench((1.0,) * 11)
 

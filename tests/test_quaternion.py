@@ -151,14 +151,17 @@ def test_euler123_known_values():
     np.testing.assert_allclose(qt.euler123_to_quat(0.0, 0.0, 0.5 * math.pi), (s, 0.0, 0.0, s), atol=1e-15)
     # Body FLU, +90° about y: the nose (body x) points down, −Z of ENU.
     np.testing.assert_allclose(
-        qt.rotate(qt.euler123_to_quat(0.0, 0.5 * math.pi, 0.0), (1.0, 0.0, 0.0)), (0.0, 0.0, -1.0),
+        qt.rotate(qt.euler123_to_quat(0.0, 0.5 * math.pi, 0.0), (1.0, 0.0, 0.0)),
+        (0.0, 0.0, -1.0),
         atol=1e-15,
     )
 
 
 @settings(max_examples=200, deadline=None)
 @given(
-    st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1),
+    st.floats(-3.1, 3.1),
+    st.floats(-1.5, 1.5),
+    st.floats(-3.1, 3.1),
 )
 def test_quat_to_euler123_round_trip(phi, theta, psi):
     back = qt.quat_to_euler123(qt.euler123_to_quat(phi, theta, psi))

@@ -19,9 +19,13 @@ OFF = [0.0] * 12
 REST_DEPTH = CONTACT.weight_n / (4.0 * CONTACT.stiffness_npm)
 
 
-def _plant(z: float, q: Quat = (1.0, 0.0, 0.0, 0.0), disturbances: Disturbances | None = None,
-           vel: tuple[float, float, float] = (0.0, 0.0, 0.0),
-           omega: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RigidBodyPlant:
+def _plant(
+    z: float,
+    q: Quat = (1.0, 0.0, 0.0, 0.0),
+    disturbances: Disturbances | None = None,
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    omega: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> RigidBodyPlant:
     return RigidBodyPlant(AF, initial_state((0.0, 0.0, z), q, vel, omega),
                           disturbances or Disturbances.none(), contact=CONTACT)  # fmt: skip
 
@@ -98,8 +102,9 @@ def test_contact_far_above_ground_changes_nothing() -> None:
         assert with_ground.step(hover) == without.step(hover)
 
 
-quaternions = st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(
-    lambda q: sum(v * v for v in q) > 0.1).map(normalized)
+quaternions = (
+    st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(v * v for v in q) > 0.1).map(normalized)
+)
 
 
 @settings(max_examples=25, deadline=None)

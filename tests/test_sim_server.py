@@ -70,8 +70,9 @@ class Peer:
             time_usec, c, mavlink2.MAV_MODE_FLAG_SAFETY_ARMED,
             mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))  # fmt: skip
 
-    def step(self, msg: mavlink2.MAVLink_odometry_message, controls: list[float] | None = None
-             ) -> mavlink2.MAVLink_odometry_message:
+    def step(
+        self, msg: mavlink2.MAVLink_odometry_message, controls: list[float] | None = None
+    ) -> mavlink2.MAVLink_odometry_message:
         self.actuators(msg.time_usec, controls)
         nxt = self.odometry()
         assert nxt is not None
