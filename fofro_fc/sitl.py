@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -79,6 +80,8 @@ class Stack:
             sim_cmd.append("--quiet")
             fc_cmd.append("--quiet")
         self.commands = {"sim": sim_cmd, "fc": fc_cmd}
+        cpus = sorted(os.sched_getaffinity(0))
+        self.lockstep_cpu = cpus[-1] if speed == "max" and len(cpus) > 1 else None
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
 
     def start(self) -> Stack:
@@ -86,6 +89,13 @@ class Stack:
             # A new session: a Ctrl-C in the terminal reaches sitl, which stops the children
             # in order, rather than all of them at once.
             self.processes[name] = subprocess.Popen(cmd, start_new_session=True)
+        if self.lockstep_cpu is not None:
+            # In lockstep the sim and the FC never run at the same time: each waits for the
+            # other. On one core a hand-over is a context switch; across cores it is a wake-up
+            # of an idle CPU, which on this kind of VM costs more than the step itself
+            # (measured: 5.4× → 7.5× real time).
+            for proc in self.processes.values():
+                os.sched_setaffinity(proc.pid, {self.lockstep_cpu})
         return self
 
     def failed(self) -> list[str]:

@@ -82,6 +82,10 @@ class LoggerProcess:
             [sys.executable, "-m", "logs.sink", str(path)], stdin=subprocess.PIPE, start_new_session=True
         )
         assert self.process.stdin is not None
+        # The FC may be pinned to one core (fofro sitl in lockstep); the logger's work is
+        # parallel to the loop, so it may run anywhere.
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(self.process.pid, set(range(os.cpu_count() or 1)))
         # Without it the default 64 KiB pipe works too, with more back-pressure.
         with contextlib.suppress(OSError):
             fcntl.fcntl(self.process.stdin.fileno(), _F_SETPIPE_SZ, 1 << 20)
