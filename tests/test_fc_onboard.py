@@ -533,3 +533,19 @@ def test_resent_state_is_answered_without_a_second_control_step(flying):
     assert replies[0].time_usec == replies[1].time_usec
     assert list(replies[1].controls) == list(replies[0].controls)
     assert flying.fc.steps == steps + 1
+
+
+def test_simulator_link_loss_zeroes_the_outputs_reports_it_and_recovers(flying):
+    """COM_SIM_LOSS_T of wall time without a state: disarmed (outputs zero), a failsafe is
+    pending (no re-arming), STATUSTEXT says so; a new state restores the link."""
+    flying.gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert flying.fc.commander.armed
+    flying.wall += flying.params["COM_SIM_LOSS_T"] + 0.01
+    flying.fc.poll(0.0)  # nothing arrives: the wall-clock housekeeping notices
+    assert not flying.fc.commander.armed
+    assert flying.fc.commander.failsafe == "simulator link lost"
+    assert any("simulator link lost" in t for t in flying.gcs.texts())
+    reply = flying.step()
+    assert all(c == 0.0 for c in reply.controls) and reply.mode == 0
+    assert flying.fc.commander.failsafe is None
+    assert any("simulator link restored" in t for t in flying.gcs.texts())
