@@ -88,6 +88,8 @@ class Telemetry:
         }
         # Cheapest test first in the hot path: the earliest due time of any stream.
         self._earliest_due_us = 0
+        self._odometry_of: Sequence[float] | None = None
+        self._odometry_cache: dict[str, object] = {}
 
     def knows(self, msg_id: int) -> bool:
         return msg_id in self._builders
@@ -185,7 +187,11 @@ class Telemetry:
         )
 
     def _odometry(self, snap: VehicleSnapshot) -> dict[str, object]:
-        return frames.state_to_odometry(snap.state)  # type: ignore[arg-type]
+        """The state in MAVLink frames, converted once per state for all the messages of a tick."""
+        state = snap.state
+        if self._odometry_of is not state:
+            self._odometry_of, self._odometry_cache = state, frames.state_to_odometry(state)  # type: ignore[arg-type]
+        return self._odometry_cache
 
     def attitude_quaternion(self, snap: VehicleSnapshot) -> object:
         o = self._odometry(snap)
