@@ -80,7 +80,8 @@ class Stack:
             sim_cmd.append("--quiet")
             fc_cmd.append("--quiet")
         self.commands = {"sim": sim_cmd, "fc": fc_cmd}
-        cpus = sorted(os.sched_getaffinity(0))
+        # Linux only (sched_getaffinity); elsewhere the processes float, only slower.
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         self.lockstep_cpu = cpus[-1] if speed == "max" and len(cpus) > 1 else None
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
 

@@ -84,7 +84,7 @@ class LoggerProcess:
         assert self.process.stdin is not None
         # The FC may be pinned to one core (fofro sitl in lockstep); the logger's work is
         # parallel to the loop, so it may run anywhere.
-        with contextlib.suppress(OSError):
+        with contextlib.suppress(OSError, AttributeError):
             os.sched_setaffinity(self.process.pid, set(range(os.cpu_count() or 1)))
         # Without it the default 64 KiB pipe works too, with more back-pressure.
         with contextlib.suppress(OSError):
