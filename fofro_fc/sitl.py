@@ -45,6 +45,7 @@ class Stack:
         gcs_outputs: ground-station addresses for the FC to send to.
         log_dir: passed to the FC, when given.
         extra_sim_args, extra_fc_args: anything else for either process.
+        fc_sim_address: where the FC sends to instead of the sim (a relay between them).
     """
 
     def __init__(
@@ -58,6 +59,7 @@ class Stack:
         extra_sim_args: Sequence[str] = (),
         extra_fc_args: Sequence[str] = (),
         quiet: bool = True,
+        fc_sim_address: str | None = None,
     ) -> None:
         self.sim_port = sim_port or free_udp_port()
         self.gcs_bind_port = gcs_bind_port if gcs_bind_port is not None else free_udp_port()
@@ -67,7 +69,7 @@ class Stack:
         fc_cmd = _fofro(
             "fc",
             "--sim",
-            f"127.0.0.1:{self.sim_port}",
+            fc_sim_address or f"127.0.0.1:{self.sim_port}",
             "--gcs-bind",
             f"127.0.0.1:{self.gcs_bind_port}",
             *extra_fc_args,

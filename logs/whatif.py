@@ -658,8 +658,6 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
     try:
         gcs_sock.bind(("127.0.0.1", 0))
         sim_sock.bind(("127.0.0.1", 0))
-        # The FC's simulator link goes to the relay: a second --sim wins (argparse keeps the last).
-        fc_args += ["--sim", f"127.0.0.1:{sim_sock.getsockname()[1]}"]
         stack = Stack(
             speed="max",
             scenario=start.scenario,
@@ -667,6 +665,7 @@ def closed_loop(log: FlightLog, overrides: dict[str, float], out_dir: Path | Non
             log_dir=str(log_dir),
             extra_sim_args=sim_args,
             extra_fc_args=fc_args,
+            fc_sim_address=f"127.0.0.1:{sim_sock.getsockname()[1]}",  # the FC talks to the relay
         )
         replayer = CommandReplayer(
             gcs_sock,
