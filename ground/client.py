@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fofro_fc.modes import FlightMode
 from fofro_fc.quaternion import Quat, Vec3, angle_between
+from fofro_fc.udp_link import parse_address as parse_host_port
 from ground import params
 from ground.errors import CommandRefused, GroundError, LinkLost, ParamError, VehicleTimeout
 from ground.targets import AttitudeTarget, PositionTarget, Target
@@ -129,12 +130,14 @@ class Telemetry:
 def parse_address(address: str) -> tuple[str, str, int]:
     """``"udpin:HOST:PORT"`` or ``"udpout:HOST:PORT"`` → ``(kind, host, port)``; ValueError if not."""
     kind, _, rest = address.partition(":")
-    host, _, port_text = rest.rpartition(":")
-    if kind not in ("udpin", "udpout") or not host or not port_text.isdigit():
+    if kind not in ("udpin", "udpout"):
         raise ValueError(f"connection must be udpin:HOST:PORT or udpout:HOST:PORT, got {address!r}")
-    port = int(port_text)
-    if not (0 < port < 65536) and not (kind == "udpin" and port == 0):
-        raise ValueError(f"port out of range in {address!r}")
+    try:
+        host, port = parse_host_port(rest)
+    except ValueError as exc:
+        raise ValueError(f"connection must be udpin:HOST:PORT or udpout:HOST:PORT: {exc}") from None
+    if port == 0 and kind == "udpout":
+        raise ValueError(f"port 0 is not a destination in {address!r}")
     return kind, host, port
 
 
