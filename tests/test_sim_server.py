@@ -227,7 +227,10 @@ def test_paced_mode_keeps_the_clock_when_answers_stop(sim_factory) -> None:
     assert sim.terminate()[0] == 0
     stats = sim.stats()
     assert stats["late"] >= 100
-    assert stats["period"]["periods"] > 300  # type: ignore[index]
+    # Every release after the first is one period, stepped or about to be: the histogram
+    # keeps counting while answers are missing.
+    periods = stats["period"]["periods"]  # type: ignore[index]
+    assert stats["steps"] - 1 <= periods <= stats["steps"]  # type: ignore[operator]
 
 
 def test_sigterm_before_any_fc_exits_zero_within_a_second(sim_factory) -> None:
