@@ -76,7 +76,10 @@ from logs.records import Kind, encode_json, unpack_address
 from logs.replay import ReplayResult, _parameters
 
 if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
     from logs.mcap_log import FlightLog
+    from logs.plot import ModeInterval
 
 M = mavlink
 WHATIF_PNG = "whatif_outputs.png"
@@ -172,6 +175,17 @@ def _difference(ax: plt.Axes, t: np.ndarray, diff: np.ndarray, names: Sequence[s
     ax.grid(True, alpha=0.3)
 
 
+def _finish_comparison(
+    fig: Figure, axes: np.ndarray, title: str, modes: Sequence[ModeInterval], path: Path
+) -> Path:
+    """Label the bottom row's time axes, title the figure, shade the modes and save it."""
+    for ax in axes[-1]:
+        ax.set_xlabel(TIME_LABEL)
+    fig.suptitle(title)
+    shade_modes(fig, modes)
+    return save_figure(fig, path, legend_space=True)
+
+
 def _decimated(*tables: StepTable) -> list[StepTable]:
     stride = plot_stride(len(tables[0]))
     return [t.subset(stride) for t in tables]
@@ -205,11 +219,7 @@ def plot_output_comparison(original: StepTable, replayed: StepTable, path: Path,
         _difference(row[1], a.t_s, get(b) - get(a), names, f"Δ{name} [{unit}]")
     axes[0, 0].set_title("original (solid) and replayed (dashed)")
     axes[0, 1].set_title("replayed − original")
-    for ax in axes[-1]:
-        ax.set_xlabel(TIME_LABEL)
-    fig.suptitle(title)
-    shade_modes(fig, modes)
-    return save_figure(fig, path, legend_space=True)
+    return _finish_comparison(fig, axes, title, modes, path)
 
 
 def whatif_metadata(log: FlightLog, overrides: dict[str, float]) -> dict[str, object]:
@@ -569,11 +579,7 @@ def plot_trajectory_comparison(original: StepTable, new: StepTable, path: Path, 
     _difference(axes[4, 0], t, b.position() - a.position(), ("ΔX", "ΔY", "ΔZ"), "P_new - P_log (ENU) [m]")
     axes[0, 0].set_title("position P (ENU)")
     axes[0, 1].set_title("attitude Q (body FLU → ENU)")
-    for ax in axes[-1]:
-        ax.set_xlabel(TIME_LABEL)
-    fig.suptitle(title)
-    shade_modes(fig, modes)
-    return save_figure(fig, path, legend_space=True)
+    return _finish_comparison(fig, axes, title, modes, path)
 
 
 def _mode_sequence(log: FlightLog) -> list[str]:
