@@ -1,12 +1,12 @@
-"""The Section VI scenario of the paper: commands (73)-(74) and its settings."""
+"""The Section VI scenario of the paper: commands (73)-(74) and its settings (its 1 ms step is
+:data:`fofro_core.constants.DT_S`)."""
 
 from __future__ import annotations
 
 import math
 
-from fofro_fc.quaternion import Vec3
+from fofro_core.quaternion import Vec3
 
-DT_S = 0.001  # Section VI: RK4 with a 1 ms step
 PREFILTER_ORDER = 3  # p of (71)
 PREFILTER_CUTOFF_HZ = 1.0  # f_c of (71)
 DURATION_S = 30.0

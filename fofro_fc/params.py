@@ -9,14 +9,14 @@ PARAM_VALUE allows, and follow PX4's style (COM_*, MIS_*, MPC_*) where PX4 has t
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from fofro_fc.control import paper_attitude_gains, paper_position_gains
+from fofro_fc.control import GainError, StsmcGains, paper_attitude_gains, paper_position_gains
 
 
-class ParamError(ValueError):
+class ParameterError(ValueError):
     """A parameter name or value that is refused; the message names both."""
 
 
@@ -29,17 +29,21 @@ class ParamSpec:
     unit: str
     description: str
     integer: bool = False
+    choices: tuple[float, ...] = ()  # the only values allowed, when given
 
     def check(self, value: float) -> float:
-        """The value as stored, or ParamError naming the parameter and the value."""
+        """The value as stored, or ParameterError naming the parameter and the value."""
         if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-            raise ParamError(f"{self.name}: value {value!r} is not a finite number")
+            raise ParameterError(f"{self.name}: value {value!r} is not a finite number")
         if not self.minimum <= value <= self.maximum:
-            raise ParamError(
+            raise ParameterError(
                 f"{self.name}: {value:g} is out of range [{self.minimum:g}, {self.maximum:g}] {self.unit}"
             )
         if self.integer and value != int(value):
-            raise ParamError(f"{self.name}: {value:g} must be a whole number")
+            raise ParameterError(f"{self.name}: {value:g} must be a whole number")
+        if self.choices and value not in self.choices:
+            allowed = ", ".join(f"{c:g}" for c in self.choices)
+            raise ParameterError(f"{self.name}: {value:g} is not one of {allowed} ({self.description})")
         return float(value)
 
 
@@ -98,6 +102,33 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("TGT_MAX_VEL", 50.0, 0.1, 500.0, "m/s", "velocity targets above this are refused"),
     ParamSpec("TGT_MAX_ACC", 50.0, 0.1, 500.0, "m/s^2", "acceleration targets above this are refused"),
     ParamSpec("TGT_MAX_RATE", 20.0, 0.1, 100.0, "rad/s", "body-rate targets above this are refused"),
+    ParamSpec(
+        "MPC_XY_CRUISE", 5.0, 0.1, 50.0, "m/s", "horizontal mission speed (DO_CHANGE_SPEED changes it)"
+    ),
+    ParamSpec("MPC_Z_V_AUTO_UP", 3.0, 0.1, 20.0, "m/s", "climb speed in missions, TAKEOFF legs and RTL"),
+    ParamSpec("MPC_Z_V_AUTO_DN", 1.5, 0.1, 20.0, "m/s", "descent speed in missions and RTL (not landing)"),
+    ParamSpec("NAV_ACC_RAD", 1.0, 0.05, 200.0, "m", "acceptance radius of items that do not give one"),
+    ParamSpec("MIS_YAW_ERR", 12.0, 0.5, 90.0, "deg", "CONDITION_YAW is done within this of its heading"),
+    ParamSpec("RTL_RETURN_ALT", 10.0, 0.0, 1000.0, "m", "RTL climbs to this height above home first"),
+    ParamSpec(
+        "GF_ACTION",
+        2,
+        0,
+        5,
+        "-",
+        "geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 5 land",
+        integer=True,
+        choices=(0.0, 1.0, 2.0, 3.0, 5.0),
+    ),
+    ParamSpec(
+        "FD_HOVER_MARGIN",
+        0.05,
+        0.0,
+        0.5,
+        "-",
+        "after a rotor failure, re-orient to the nearest attitude that hovers with this share of "
+        "each remaining rotor's speed² range free at both ends",
+    ),
 )
 
 _BY_NAME = {spec.name: spec for spec in SPECS}
@@ -126,14 +157,14 @@ class Parameters:
     def name_at(self, index: int) -> str:
         names = list(self._values)
         if not 0 <= index < len(names):
-            raise ParamError(f"parameter index {index} out of range [0, {len(names) - 1}]")
+            raise ParameterError(f"parameter index {index} out of range [0, {len(names) - 1}]")
         return names[index]
 
     def spec(self, name: str) -> ParamSpec:
         try:
             return _BY_NAME[name]
         except KeyError:
-            raise ParamError(f"unknown parameter {name!r}") from None
+            raise ParameterError(f"unknown parameter {name!r}") from None
 
     def on_change(self, listener: Callable[[str, float], None]) -> None:
         self._listeners.append(listener)
@@ -142,7 +173,7 @@ class Parameters:
         """Set one parameter; refused values leave the table unchanged.
 
         ``validate`` may veto a value that is in range but inconsistent with others
-        (for example a gain set the controller refuses) by raising ParamError.
+        (for example a gain set the controller refuses) by raising ParameterError.
         """
         stored = self.spec(name).check(value)
         if validate is not None:
@@ -156,23 +187,27 @@ class Parameters:
         return dict(self._values)
 
     def parse_value(self, name: str, text: str) -> float:
-        """``text`` as a value of parameter ``name``, checked; ParamError names both."""
+        """``text`` as a value of parameter ``name``, checked; ParameterError names both."""
         spec = self.spec(name)
         try:
             value = float(text)
         except ValueError:
-            raise ParamError(f"{name}: value {text!r} is not a number") from None
+            raise ParameterError(f"{name}: value {text!r} is not a number") from None
         return spec.check(value)
 
     def load_file(self, path: str | Path) -> list[str]:
         """Load ``NAME VALUE`` lines (MAVProxy's format) or QGroundControl's tab-separated
         ``sysid compid NAME VALUE type`` lines; ``#`` starts a comment. All or nothing:
-        any bad line raises ParamError naming the file, line and parameter."""
+        any bad line raises ParameterError naming the file, line and parameter."""
         path = Path(path)
         try:
             text = path.read_text()
         except OSError as exc:
-            raise ParamError(f"{path}: cannot read parameter file: {exc.strerror}") from None
+            raise ParameterError(f"{path}: cannot read parameter file: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise ParameterError(
+                f"{path}: not a text parameter file (byte {exc.start} is not UTF-8)"
+            ) from None
         updates: list[tuple[str, float]] = []
         for number, raw in enumerate(text.splitlines(), start=1):
             line = raw.split("#", 1)[0].strip()
@@ -184,11 +219,37 @@ class Parameters:
             elif len(fields) == 2:
                 name, value_text = fields
             else:
-                raise ParamError(f"{path}:{number}: expected 'NAME VALUE', got {raw.strip()!r}")
+                raise ParameterError(f"{path}:{number}: expected 'NAME VALUE', got {raw.strip()!r}")
             try:
                 updates.append((name, self.parse_value(name, value_text)))
-            except ParamError as exc:
-                raise ParamError(f"{path}:{number}: {exc}") from None
+            except ParameterError as exc:
+                raise ParameterError(f"{path}:{number}: {exc}") from None
         for name, value in updates:
             self.set(name, value)
         return [name for name, _ in updates]
+
+
+def stsmc_gains(params: Mapping[str, float] | Parameters, loop: str) -> StsmcGains:
+    """The gains of one loop, ``"ATT"`` or ``"POS"``, from the parameters; GainError if the
+    controller would refuse them. The attitude sliding gain c is one scalar (45), the position
+    one diag(C) (56)."""
+    if loop == "ATT":
+        c = params["ATT_C"]
+        sliding = (c, c, c)
+    else:
+        sliding = (params["POS_C_X"], params["POS_C_Y"], params["POS_C_Z"])
+    k1 = (params[f"{loop}_K1_X"], params[f"{loop}_K1_Y"], params[f"{loop}_K1_Z"])
+    k2 = (params[f"{loop}_K2_X"], params[f"{loop}_K2_Y"], params[f"{loop}_K2_Z"])
+    return StsmcGains(sliding, k1, k2, loop.lower())
+
+
+def check_gain_change(params: Parameters, name: str, value: float) -> None:
+    """For :meth:`Parameters.set`: veto a gain value the controller would refuse, by
+    ParameterError naming it."""
+    if name.startswith(("ATT_", "POS_")):
+        trial = params.as_dict() | {name: value}
+        try:
+            for loop in ("ATT", "POS"):
+                stsmc_gains(trial, loop)
+        except GainError as exc:
+            raise ParameterError(str(exc)) from None

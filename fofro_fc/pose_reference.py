@@ -14,15 +14,21 @@ frame. For rotations about a fixed axis this is exactly the paper's prefilter; i
 for every target quaternion. A target with body rates is tracked as given, propagated
 between messages.
 
+Every attitude target passes the :attr:`PoseReferenceGenerator.attitude_gate` first, when
+there is one: after a rotor loss it replaces a target the remaining rotors cannot hover at
+(:mod:`fofro_fc.reorientation`). A target with body rates that the gate changes is held at
+the gate's attitude, without the rates, which would turn it out of the feasible region.
+
 Frames: ENU (m, m/s, m/s²) and body FLU (rad/s); quaternions body → ENU, scalar first.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
-from fofro_fc.quaternion import Quat, Vec3, exp_map, log_map, multiply, normalized
+from fofro_core.quaternion import Quat, Vec3, exp_map, log_map, multiply, normalized
+from fofro_core.state import POSITION, attitude, body_rates_flu_radps, position_enu_m, velocity_enu_mps
 from fofro_fc.reference import Prefilter, Reference
 
 ZERO: Vec3 = (0.0, 0.0, 0.0)
@@ -35,15 +41,17 @@ class PoseReferenceGenerator:
         order: prefilter order p ≥ 3.
         pos_cutoff_hz, att_cutoff_hz: f_c of the position and attitude filters.
         dt_s: the control period.
-        state: the vehicle's 13-element ENU/FLU state to start from, at rest.
+        state: the vehicle's state (:mod:`fofro_core.state`) to start from, at rest.
     """
 
     def __init__(
         self, order: int, pos_cutoff_hz: float, att_cutoff_hz: float, dt_s: float, state: Sequence[float]
     ) -> None:
         self.dt_s = dt_s
+        self.attitude_gate: Callable[[Quat], Quat] | None = None
+        """Maps each attitude target to the one flown (module docstring); None: as given."""
         self._trajectory: tuple[Vec3, Vec3, Vec3, float] | None = None
-        self._make_filters(state[0:3], order, pos_cutoff_hz, att_cutoff_hz)
+        self._make_filters(state[POSITION], order, pos_cutoff_hz, att_cutoff_hz)
         self.hold(state)
 
     def _make_filters(
@@ -77,10 +85,8 @@ class PoseReferenceGenerator:
         pose every control step, and resetting them each time costs more than the rest of
         a disarmed step.
         """
-        pos = (state[0], state[1], state[2])
-        vel = (state[3], state[4], state[5])
-        q = (state[6], state[7], state[8], state[9])
-        omega = (state[10], state[11], state[12])
+        pos, vel = position_enu_m(state), velocity_enu_mps(state)
+        q, omega = attitude(state), body_rates_flu_radps(state)
         lead, turn = self._pos_lead_s, self._att_lead_s
         self._q_ref = q
         self.current = Reference(pos, vel, ZERO, q, omega, ZERO)
@@ -88,6 +94,11 @@ class PoseReferenceGenerator:
         self._trajectory = None
         self.set_position((pos[0] + lead * vel[0], pos[1] + lead * vel[1], pos[2] + lead * vel[2]))
         self.set_attitude(multiply(q, exp_map((turn * omega[0], turn * omega[1], turn * omega[2]))))
+
+    @property
+    def position_target_enu_m(self) -> Vec3:
+        """The position the prefilter is heading for now (its input), ENU, m."""
+        return self._pos_target
 
     def set_position(self, pos_enu_m: Vec3) -> None:
         """A position target, smoothed by the prefilter."""
@@ -108,13 +119,27 @@ class PoseReferenceGenerator:
 
     def set_attitude(self, q: Quat) -> None:
         """An attitude target (body → ENU), smoothed on SO(3)."""
-        self._q_target = normalized(q)
+        q = normalized(q)
+        self._requested: tuple[Quat, Vec3 | None] = (q, None)
+        self._q_target = q if self.attitude_gate is None else self.attitude_gate(q)
         self._rate_target: Vec3 | None = None
 
     def set_attitude_with_rates(self, q: Quat, omega_flu_radps: Vec3) -> None:
         """An attitude target moving at body rates ``omega_flu_radps``, tracked as given."""
-        self._q_target = normalized(q)
-        self._rate_target = omega_flu_radps
+        q = normalized(q)
+        gated = q if self.attitude_gate is None else self.attitude_gate(q)
+        self._requested = (q, omega_flu_radps)
+        self._q_target = gated
+        self._rate_target = omega_flu_radps if gated == q else None
+
+    def reapply_attitude_target(self) -> None:
+        """Pass the attitude target as it was asked for through the gate again (the gate
+        changed, e.g. a rotor failed)."""
+        q, rates = self._requested
+        if rates is None:
+            self.set_attitude(q)
+        else:  # a moving target: from where it has moved to
+            self.set_attitude_with_rates(self._q_target if self._rate_target is not None else q, rates)
 
     def _resume_filter_from_trajectory(self) -> None:
         if self._trajectory is not None:
@@ -150,8 +175,8 @@ class PoseReferenceGenerator:
         if self._vel_target is not None:
             t, v = self._pos_target, self._vel_target
             self._pos_target = (t[0] + v[0] * dt, t[1] + v[1] * dt, t[2] + v[2] * dt)
-        x, v, a = self._pos_filter.step(self._pos_target)
-        return (x[0], x[1], x[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
+        x_f, v_f, a_f = self._pos_filter.step(self._pos_target)
+        return (x_f[0], x_f[1], x_f[2]), (v_f[0], v_f[1], v_f[2]), (a_f[0], a_f[1], a_f[2])
 
     def _attitude_step(self, dt: float) -> tuple[Quat, Vec3, Vec3]:
         if self._rate_target is not None:
@@ -167,7 +192,6 @@ class PoseReferenceGenerator:
         # The filter value after the step is the rotation increment of the reference; it is
         # folded into Q_r and the filter re-centred. The derivatives stay in the desired
         # frame, which turns by only ω·dt over the step.
-        (delta, _, _) = self._att_filter.outputs()
-        self._att_filter.shift(delta)
+        delta = self._att_filter.recentre()
         self._q_ref = normalized(multiply(q_ref, exp_map((delta[0], delta[1], delta[2]))))
         return q_ref, (omega[0], omega[1], omega[2]), (omega_dot[0], omega_dot[1], omega_dot[2])

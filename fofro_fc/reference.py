@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from math import comb
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import expm
 
-from fofro_fc.quaternion import Quat, Vec3, euler123_to_quat
+from fofro_core.quaternion import Quat, Vec3, euler123_to_quat
 
 
 class ReferenceError(ValueError):
@@ -105,10 +105,14 @@ class Prefilter:
         if acceleration is not None:
             self._z[2] = acceleration
 
-    def shift(self, offset: Sequence[float]) -> None:
-        """Subtract ``offset`` from every channel's value, keeping its derivatives: a change
-        of origin, used to run the filter in coordinates local to a moving reference."""
-        self._z[0] -= offset
+    def recentre(self) -> list[float]:
+        """The channels' current values, then subtracted from them, keeping the derivatives:
+        a change of origin to the current value, used to run the filter in coordinates local
+        to a moving reference (one array operation: this runs at every step)."""
+        value = self._z[0]
+        out = value.tolist()
+        value -= value  # x - x of each element, as subtracting the list of values would
+        return out
 
     def step(self, command: Sequence[float]) -> list[list[float]]:
         """Sample the outputs at the current time, then advance one step holding ``command``.
@@ -123,25 +127,22 @@ class Prefilter:
         z[:-1] = self._step_matrix @ z
         return out
 
-    def outputs(self) -> list[list[float]]:
-        """Current ``[x_f, v_f, a_f]``, each a list over the channels."""
-        return self._z[:3].tolist()
-
 
 def attitude_from_euler123(
-    euler_rad: Vec3, euler_rate_radps: Vec3, euler_acc_radps2: Vec3
+    euler_rad: Vec3, euler_rate_radps: Vec3, euler_acc_radps2: Vec3, trig: Any = math
 ) -> tuple[Quat, Vec3, Vec3]:
     """Q_d, ω_d and ω̇_d from Euler 1-2-3 angles and their derivatives, eqs. (68)-(70).
 
     ω_d and ω̇_d are in the desired frame. Uses the corrected (68) (ERRATA 8) and
-    ``T(θ_d, ψ_d)`` in (70) (ERRATA 9).
+    ``T(θ_d, ψ_d)`` in (70) (ERRATA 9). ``trig`` is ``math`` for floats or ``numpy`` for
+    arrays over a batch of vehicles (see :func:`~fofro_core.quaternion.euler123_to_quat`).
     """
     phi, theta, psi = euler_rad
     dphi, dtheta, dpsi = euler_rate_radps
     ddphi, ddtheta, ddpsi = euler_acc_radps2
-    q_d = euler123_to_quat(phi, theta, psi)  # (68) == (63), expanded form (ERRATA 7, 8)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
+    q_d = euler123_to_quat(phi, theta, psi, trig)  # (68) == (63), expanded form (ERRATA 7, 8)
+    ct, st = trig.cos(theta), trig.sin(theta)
+    cp, sp = trig.cos(psi), trig.sin(psi)
     # (65): T(θ, ψ) = [[cψcθ, sψ, 0], [-cθsψ, cψ, 0], [sθ, 0, 1]]
     omega = (
         cp * ct * dphi + sp * dtheta,

@@ -6,7 +6,7 @@ more than 1 %, an out-of-range value or an unsupported combination refuses the w
 with a :class:`TargetError` that names the offending field (DESIGN.md, "Targets").
 
 Accepted targets are converted once, here, from NED/FRD to the controller's ENU/FLU through
-:mod:`fofro_fc.frames`.
+:mod:`fofro_core.frames`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeAlias
 
-from fofro_fc import frames
-from fofro_fc.quaternion import Quat, Vec3, normalized, rotate
+from pymavlink.dialects.v20 import common as mavlink
+
+from fofro_core import frames
+from fofro_core.quaternion import Quat, Vec3, normalized, rotate
+from fofro_core.state import X, Y, Z, attitude
 
 # POSITION_TARGET_TYPEMASK
 _X, _Y, _Z = 1, 2, 4
@@ -29,6 +33,8 @@ _YAW_RATE_IGNORE = 2048
 _ROLL_RATE_IGNORE, _PITCH_RATE_IGNORE, _YAW_RATE_IGNORE_ATT = 1, 2, 4
 _ATTITUDE_IGNORE = 128
 
+Message: TypeAlias = mavlink.MAVLink_message
+
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12
 QUATERNION_NORM_TOLERANCE = 0.01
@@ -40,16 +46,24 @@ class TargetError(ValueError):
 
 @dataclass(frozen=True)
 class Limits:
-    """Target limits (the TGT_* parameters)."""
+    """Target limits: the TGT_* parameters, and the ground once the vehicle knows it.
+
+    ``rest_height_m`` is the centre-of-mass height (ENU Z, m) at which the vehicle last rested
+    on the ground, None while no ground is known. A position target more than
+    ``ground_depth_m`` below it is below the ground, and refused (docs/interfaces.md,
+    "Targets").
+    """
 
     max_distance_m: float
     max_speed_mps: float
     max_accel_mps2: float
     max_rate_radps: float
+    rest_height_m: float | None = None
+    ground_depth_m: float = 0.0
 
 
 @dataclass(frozen=True)
-class PositionTarget:
+class PositionSetpoint:
     """An accepted SET_POSITION_TARGET_LOCAL_NED in the controller's frames.
 
     ``pos_enu_m`` is None for a velocity-only target; ``vel_enu_mps`` is None for a
@@ -63,7 +77,7 @@ class PositionTarget:
 
 
 @dataclass(frozen=True)
-class AttitudeTarget:
+class AttitudeSetpoint:
     """An accepted SET_ATTITUDE_TARGET: ``q`` body → ENU, rates body FLU (rad/s) or None."""
 
     q: Quat | None
@@ -91,21 +105,26 @@ def _bounded(name: str, v: Vec3, limit: float, unit: str) -> Vec3:
     return v
 
 
-def level_attitude_with_yaw(yaw_ned_rad: float) -> Quat:
-    """Level attitude with heading ``yaw_ned_rad`` (clockwise from north), body → ENU."""
-    return frames.quat_ned_frd_to_enu_flu(
-        (math.cos(0.5 * yaw_ned_rad), 0.0, 0.0, math.sin(0.5 * yaw_ned_rad))
-    )
+def _above_ground(p: Vec3, limits: Limits) -> Vec3:
+    rest = limits.rest_height_m
+    if rest is not None and p[2] < rest - limits.ground_depth_m:
+        # Named in NED, the frame of the message (a BODY_FRD target as its absolute position).
+        raise TargetError(
+            f"position z = {-p[2]:.4g} m (NED) is below the ground: the vehicle rested at "
+            f"z = {-rest:.3g} m, and no target may be more than {limits.ground_depth_m:.3g} m "
+            "(L1 + L2) lower"
+        )
+    return p
 
 
-def position_target(msg: object, state: Sequence[float], limits: Limits) -> PositionTarget:
-    """Validate a SET_POSITION_TARGET_LOCAL_NED against the current 13-element ENU/FLU state.
+def position_target(msg: Message, state: Sequence[float], limits: Limits) -> PositionSetpoint:
+    """Validate a SET_POSITION_TARGET_LOCAL_NED against the current state (:mod:`fofro_core.state`).
 
     LOCAL_NED positions are absolute; BODY_FRD ones are offsets from the vehicle along its
     body axes, and BODY_FRD velocities and accelerations are along the body axes.
     """
-    mask = int(msg.type_mask)  # type: ignore[attr-defined]
-    frame = int(msg.coordinate_frame)  # type: ignore[attr-defined]
+    mask = int(msg.type_mask)
+    frame = int(msg.coordinate_frame)
     if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD):
         raise TargetError(f"coordinate_frame {frame} is not supported (use LOCAL_NED=1 or BODY_FRD=12)")
     if mask & _FORCE_SET:
@@ -119,7 +138,7 @@ def position_target(msg: object, state: Sequence[float], limits: Limits) -> Posi
         raise TargetError(f"type_mask 0x{mask:04x}: acceleration needs velocity as well")
     if not mask & _YAW_RATE_IGNORE:
         raise TargetError(f"type_mask 0x{mask:04x}: yaw_rate targets are not supported; set bit 2048")
-    q = (state[6], state[7], state[8], state[9])
+    q = attitude(state)
     in_body = frame == MAV_FRAME_BODY_FRD
 
     def to_enu(v_mavlink: Vec3) -> Vec3:
@@ -127,54 +146,54 @@ def position_target(msg: object, state: Sequence[float], limits: Limits) -> Posi
 
     pos = vel = acc = None
     if use_pos:
-        p = to_enu(_finite(("x", "y", "z"), (msg.x, msg.y, msg.z)))  # type: ignore[attr-defined]
+        p = to_enu(_finite(("x", "y", "z"), (msg.x, msg.y, msg.z)))
         if in_body:
-            p = (state[0] + p[0], state[1] + p[1], state[2] + p[2])
-        pos = _bounded("position", p, limits.max_distance_m, "m")
+            p = (state[X] + p[0], state[Y] + p[1], state[Z] + p[2])
+        pos = _above_ground(_bounded("position", p, limits.max_distance_m, "m"), limits)
     if use_vel:
-        v = _finite(("vx", "vy", "vz"), (msg.vx, msg.vy, msg.vz))  # type: ignore[attr-defined]
+        v = _finite(("vx", "vy", "vz"), (msg.vx, msg.vy, msg.vz))
         vel = _bounded("velocity", to_enu(v), limits.max_speed_mps, "m/s")
     if use_acc:
-        a = _finite(("afx", "afy", "afz"), (msg.afx, msg.afy, msg.afz))  # type: ignore[attr-defined]
+        a = _finite(("afx", "afy", "afz"), (msg.afx, msg.afy, msg.afz))
         acc = _bounded("acceleration", to_enu(a), limits.max_accel_mps2, "m/s^2")
     q_level = None
     if not mask & _YAW_IGNORE:
-        yaw = float(msg.yaw)  # type: ignore[attr-defined]
+        yaw = float(msg.yaw)
         if not math.isfinite(yaw):
             raise TargetError(f"yaw = {yaw} is not finite")
         if in_body:
             raise TargetError("yaw in BODY_FRD is not supported; send it in LOCAL_NED")
-        q_level = level_attitude_with_yaw(yaw)
-    return PositionTarget(pos, vel, acc, q_level)
+        q_level = frames.level_attitude_with_yaw(yaw)
+    return PositionSetpoint(pos, vel, acc, q_level)
 
 
-def attitude_target(msg: object, limits: Limits) -> AttitudeTarget:
+def attitude_target(msg: Message, limits: Limits) -> AttitudeSetpoint:
     """Validate a SET_ATTITUDE_TARGET (quaternion body FRD → NED, rates FRD).
 
     ``thrust`` and ``thrust_body`` are ignored: on a fully actuated vehicle the body force
     comes from the position loop (58), which holds the position while the attitude changes;
     a separate thrust command would fight it.
     """
-    mask = int(msg.type_mask)  # type: ignore[attr-defined]
+    mask = int(msg.type_mask)
     use_att = not mask & _ATTITUDE_IGNORE
     use_rates = _group(mask, (_ROLL_RATE_IGNORE, _PITCH_RATE_IGNORE, _YAW_RATE_IGNORE_ATT), "body rates")
     if not use_att and not use_rates:
         raise TargetError(f"type_mask 0x{mask:04x}: neither attitude nor body rates are used")
     q = None
     if use_att:
-        raw = tuple(float(v) for v in msg.q)  # type: ignore[attr-defined]
+        raw = (float(msg.q[0]), float(msg.q[1]), float(msg.q[2]), float(msg.q[3]))
         for i, v in enumerate(raw):
             if not math.isfinite(v):
                 raise TargetError(f"q[{i}] = {v} is not finite")
         n = math.sqrt(sum(v * v for v in raw))
         if abs(n - 1.0) > QUATERNION_NORM_TOLERANCE:
             raise TargetError(f"quaternion norm {n:.4g} is not 1 (±{QUATERNION_NORM_TOLERANCE:.0%})")
-        q = frames.quat_ned_frd_to_enu_flu(normalized(raw))  # type: ignore[arg-type]
+        q = frames.quat_ned_frd_to_enu_flu(normalized(raw))
     rates = None
     if use_rates:
         r = _finite(
             ("body_roll_rate", "body_pitch_rate", "body_yaw_rate"),
-            (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),  # type: ignore[attr-defined]
+            (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
         )
         rates = _bounded("body rate", frames.frd_to_flu(r), limits.max_rate_radps, "rad/s")
-    return AttitudeTarget(q, rates)
+    return AttitudeSetpoint(q, rates)

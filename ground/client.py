@@ -9,11 +9,22 @@
 - the streamer sends the current offboard targets each time vehicle time has advanced by one
   period, so a stream keeps its rate in vehicle time whether the vehicle runs at 1× or 10×.
 
+Given a ``signing_key`` the client signs everything it sends (MAVLink 2 signing, see
+:mod:`fofro_core.signing`) and takes from the vehicle only frames signed with that key, except
+HEARTBEAT and RADIO_STATUS, as the vehicle itself does.
+
 Every call that asks the vehicle something waits for its answer (COMMAND_ACK, PARAM_VALUE) with a
 wall-clock timeout and retries, and raises a :class:`~ground.errors.GroundError` naming the
 MAV_RESULT and the vehicle's STATUSTEXT reason. Frames: positions and velocities are NED (m,
 m/s), attitudes are quaternions body FRD → NED (scalar first), except where a name says
-``enu`` (the paper's ENU / FLU, converted through :mod:`fofro_fc.frames`).
+``enu`` (the paper's ENU / FLU, converted through :mod:`fofro_core.frames`).
+
+The module is long because :class:`GroundClient` is the library's whole public API in one
+class, as a script author expects (``gcs.arm()``, ``gcs.goto_enu(...)``, ``gcs.param_set(...)``):
+every method is a few lines over the one request/retry/reason machinery and the one link
+state (socket, signing, clock, latest messages) they all share. What has protocol logic of its
+own is elsewhere: missions in :mod:`ground.mission_client`, plan files in
+:mod:`ground.mission_plan`, parameter encoding in :mod:`ground.params`.
 """
 
 from __future__ import annotations
@@ -27,27 +38,47 @@ from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc.modes import FlightMode
-from fofro_fc.quaternion import Quat, Vec3, angle_between
-from fofro_fc.udp_link import parse_address as parse_host_port
+from fofro_core.constants import (
+    FORCE_DISARM_MAGIC,
+    LOCALHOST,
+    QGC_PORT,
+    STATUSTEXT_CHUNK_BYTES,
+    VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+)
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import Quat, Vec3, angle_between
+from fofro_core.signing import (
+    KEY_BYTES,
+    SignatureCheck,
+    SigningCounters,
+    Verdict,
+    advance_to_now,
+    is_signed,
+    sign_outgoing,
+    timestamp_now,
+)
+from fofro_core.udp_link import parse_host_port
+from fofro_fc.mission_items import MissionType
 from ground import params
-from ground.errors import CommandRefused, GroundError, LinkLost, ParamError, VehicleTimeout
+from ground.errors import CommandRefused, GroundError, LinkLost, ParamError, TargetRefused, VehicleTimeout
+from ground.mission_client import MissionClient, PlanSource, Reached, wire_items
+from ground.mission_plan import PlanItem
 from ground.targets import AttitudeTarget, PositionTarget, Target
 
-DEFAULT_CONNECT = "udpin:127.0.0.1:14550"
+DEFAULT_CONNECT = f"udpin:{LOCALHOST}:{QGC_PORT}"
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 VEHICLE_TYPE = mavlink.MAV_TYPE_DODECAROTOR
-FORCE_DISARM_MAGIC = 21196  # param2 of ARM_DISARM that forces a disarm in the air, as in PX4
 
-MESSAGE = mavlink.MAVLink_message
+# pymavlink is untyped (pyproject.toml [tool.mypy]): a message's fields are checked at run time.
+MESSAGE: TypeAlias = mavlink.MAVLink_message
 TargetSource = Callable[[float], Sequence[Target]]
 
-_STATUSTEXT_CHUNK = 50  # characters in one STATUSTEXT; a shorter text ends a chunked one
 # time_usec is "since boot or since the UNIX epoch"; anything past ~30 years is the epoch.
 _EPOCH_GUARD_US = 10**15
 # Vehicle time going back by more than this means the vehicle restarted: follow it.
@@ -55,6 +86,8 @@ _CLOCK_RESET_US = 1_000_000
 _RECV_POLL_S = 0.1  # how often blocked threads look at the closing flag
 _REASON_GRACE_S = 0.2  # how long a refusal waits for the STATUSTEXT saying why
 _STATUSTEXT_LOG = 200
+# How the vehicle words the refusal of a target (fofro_fc: "<what> refused: <reason>").
+_TARGET_REFUSALS = ("position target refused: ", "attitude target refused: ")
 
 
 @dataclass(frozen=True)
@@ -127,8 +160,9 @@ class Telemetry:
         return None if m is None else tuple(m.actuator[:12])
 
 
-def parse_address(address: str) -> tuple[str, str, int]:
-    """``"udpin:HOST:PORT"`` or ``"udpout:HOST:PORT"`` → ``(kind, host, port)``; ValueError if not."""
+def parse_connection(address: str) -> tuple[str, str, int]:
+    """A mavutil-style connection string, ``"udpin:HOST:PORT"`` (listen) or
+    ``"udpout:HOST:PORT"`` (send to), → ``(kind, host, port)``; ValueError if not."""
     kind, _, rest = address.partition(":")
     if kind not in ("udpin", "udpout"):
         raise ValueError(f"connection must be udpin:HOST:PORT or udpout:HOST:PORT, got {address!r}")
@@ -153,9 +187,23 @@ class _StatusTextAssembler:
             return msg.text
         parts = self._parts.setdefault(text_id, [])
         parts.append(msg.text)
-        if len(msg.text) < _STATUSTEXT_CHUNK:
+        if len(msg.text) < STATUSTEXT_CHUNK_BYTES:  # a shorter text ends a chunked one
             return "".join(self._parts.pop(text_id))
         return None
+
+
+class _KeyChange:
+    """A SETUP_SIGNING under way: the key it gives, and whether the vehicle has shown it took it."""
+
+    def __init__(self, key: bytes | None) -> None:
+        self.key = key
+        self._check = None if key is None else SignatureCheck(key)
+        self.done = threading.Event()
+
+    def confirmed_by(self, frame: bytes) -> bool:
+        if self._check is None:
+            return not is_signed(frame)
+        return self._check.verdict(frame) is Verdict.ACCEPTED
 
 
 class _Writer:
@@ -178,20 +226,29 @@ class GroundClient:
     sends to 127.0.0.1:14550) or ``udpout:HOST:PORT`` (send to a fixed address). Timeouts of
     requests are wall-clock seconds per attempt; ``link_timeout_s`` is how long silence from the
     vehicle is tolerated while waiting for a condition.
+
+    ``signing_key`` (32 bytes) turns MAVLink 2 signing on. Each signing sender needs a stream of
+    its own, (link id, system id, component id), or the vehicle takes the frames of the one whose
+    clock is behind for replays: ``signing_link_id`` defaults to the low byte of the local UDP
+    port, which differs between clients running at the same time on one host.
     """
 
     def __init__(
         self,
         address: str = DEFAULT_CONNECT,
         *,
-        target_system: int = 1,
-        target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1,
+        target_system: int = VEHICLE_SYSTEM_ID,
+        target_component: int = VEHICLE_COMPONENT_ID,
         heartbeat_period_s: float = 1.0,
         request_timeout_s: float = 1.0,
         request_retries: int = 2,
         link_timeout_s: float = 3.0,
+        signing_key: bytes | None = None,
+        signing_link_id: int | None = None,
     ) -> None:
-        kind, host, port = parse_address(address)
+        kind, host, port = parse_connection(address)
+        if signing_key is not None and len(signing_key) != KEY_BYTES:
+            raise ValueError(f"a signing key is {KEY_BYTES} bytes, got {len(signing_key)}")
         self.address = address
         self.target_system = target_system
         self.target_component = target_component
@@ -213,15 +270,23 @@ class GroundClient:
             raise
         self._sock.settimeout(_RECV_POLL_S)
         self._learn_peer = kind == "udpin"
+        self._peer_authentic = False
         self._writer = _Writer(self._sock, peer)
         self._peer_known = threading.Event()
         if peer is not None:
             self._peer_known.set()
         # Separate packer and parser: the threads that send never touch the parser's state.
         self._packer = mavlink.MAVLink(self._writer, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
-        self._parser = mavlink.MAVLink(None)
+        self._parser = mavlink.MAVLink(None)  # never holds a key: frames are judged by _signature
+        self._signature: SignatureCheck | None = None
+        self._signing_link_id = (
+            self._sock.getsockname()[1] & 0xFF if signing_link_id is None else signing_link_id
+        )
+        self._key_change: _KeyChange | None = None
         self._parser.robust_parsing = True  # bad input becomes BAD_DATA, never an exception
         self._send_lock = threading.Lock()
+        if signing_key is not None:
+            self._use_key(signing_key)
         self._request_lock = threading.Lock()  # one request at a time: replies match by id only
 
         self._cond = threading.Condition()
@@ -232,7 +297,10 @@ class GroundClient:
         self._subscribers: list[tuple[frozenset[str], queue.SimpleQueue[Any]]] = []
         self._statustext = _StatusTextAssembler()
         self._statustexts: deque[StatusText] = deque(maxlen=_STATUSTEXT_LOG)
+        self._target_refusals = 0  # how many target refusals the vehicle has told of
+        self._last_target_refusal: StatusText | None = None
         self._param_types: dict[str, int] = {}
+        self._missions: MissionClient | None = None
         self._param_bytewise: bool | None = None
 
         # Replaced, never mutated, so the streamer can read it without a lock.
@@ -308,14 +376,27 @@ class GroundClient:
             except Exception:  # whatever a datagram holds, it must never kill the receiver
                 continue
             for msg in messages:
-                if msg.get_type() != "BAD_DATA":
-                    self._dispatch(msg, sender)
+                if msg.get_type() == "BAD_DATA":
+                    continue
+                change = self._key_change
+                if change is not None and self._from_vehicle(msg) and change.confirmed_by(msg.get_msgbuf()):
+                    self._use_key(change.key)
+                    change.done.set()
+                verdict = (
+                    Verdict.ACCEPTED if self._signature is None else self._signature.verdict(msg.get_msgbuf())
+                )
+                if verdict.accepted:
+                    self._dispatch(msg, sender, verdict is Verdict.ACCEPTED)
 
-    def _dispatch(self, msg: MESSAGE, sender: tuple[str, int]) -> None:
+    def _dispatch(self, msg: MESSAGE, sender: tuple[str, int], authentic: bool = True) -> None:
+        """One message from ``sender``; ``authentic`` is False for an unsigned HEARTBEAT while
+        signing is on, which anyone could have sent: it may show the vehicle, but once a signed
+        frame has shown where the vehicle is, it cannot move where we answer."""
         if msg.get_srcSystem() != self.target_system or msg.get_srcComponent() != self.target_component:
             return
-        if self._learn_peer and self._writer.peer != sender:
+        if self._learn_peer and self._writer.peer != sender and (authentic or not self._peer_authentic):
             self._writer.peer = sender  # answer the vehicle where it sends from
+            self._peer_authentic = authentic
             self._peer_known.set()
         msg_type = msg.get_type()
         status = None
@@ -332,6 +413,9 @@ class GroundClient:
             self._last_rx_wall = time.monotonic()
             if status is not None:
                 self._statustexts.append(status)
+                if status.text.startswith(_TARGET_REFUSALS):
+                    self._target_refusals += 1
+                    self._last_target_refusal = status
             if msg_type == "PARAM_VALUE":
                 self._param_types[msg.param_id] = msg.param_type
             for types, inbox in self._subscribers:
@@ -382,14 +466,81 @@ class GroundClient:
             else:
                 self._stream_sent.set()
             # Keep the phase while on time; after a gap restart from now instead of bursting.
-            on_time = due is not None and due <= now < due + period
-            self._stream_due_us = due + period if on_time else now + period
+            if due is not None and due <= now < due + period:
+                self._stream_due_us = due + period
+            else:
+                self._stream_due_us = now + period
 
     # ----------------------------------------------------------------- sending and waiting
 
     def _send(self, msg: MESSAGE) -> None:
         with self._send_lock:
+            if self._signature is not None:
+                advance_to_now(self._packer)
             self._packer.send(msg)
+
+    def send_message(self, msg: MESSAGE) -> None:
+        """Send one message to the vehicle as it is (for protocols built on this client)."""
+        self._send(msg)
+
+    def is_for_us(self, msg: MESSAGE) -> bool:
+        """Whether a message from the vehicle is addressed to this ground station (or to all)."""
+        return self._addressed_to_us(msg)
+
+    def _use_key(self, key: bytes | None) -> None:
+        """Sign with ``key`` from now on, and take only frames signed with it (None: signing off)."""
+        with self._send_lock:
+            self._signature = None if key is None else SignatureCheck(key)  # ValueError unless 32 bytes
+            sign_outgoing(self._packer, key, self._signing_link_id, timestamp_now())
+
+    def _from_vehicle(self, msg: MESSAGE) -> bool:
+        return msg.get_srcSystem() == self.target_system and msg.get_srcComponent() == self.target_component
+
+    def setup_signing(self, key: bytes | None) -> None:
+        """Give the vehicle a new signing key with SETUP_SIGNING (None turns signing off), and
+        use it here from then on.
+
+        The key travels in the clear, as MAVLink specifies: do this over a link you trust.
+        While signing is on, the vehicle takes the change only signed with its current key,
+        which is this client's if it has the right one. SETUP_SIGNING has no ACK: the change
+        is done when a frame from the vehicle is signed with the new key (unsigned, to turn
+        signing off). The vehicle's STATUSTEXT refusing it raises :class:`GroundError`;
+        no answer raises :class:`VehicleTimeout`.
+        """
+        if key is not None and (len(key) != KEY_BYTES or not any(key)):
+            raise ValueError(f"a signing key is {KEY_BYTES} bytes and not all zero")
+        change = _KeyChange(key)
+        secret = list(key or bytes(KEY_BYTES))
+        with self._request_lock, self.subscribe("STATUSTEXT") as inbox:
+            self._key_change = change
+            try:
+                for _attempt in range(self.request_retries + 1):
+                    self._send(
+                        mavlink.MAVLink_setup_signing_message(
+                            self.target_system, self.target_component, secret, timestamp_now()
+                        )
+                    )
+                    deadline = time.monotonic() + self.request_timeout_s
+                    while not change.done.is_set() and (remaining := deadline - time.monotonic()) > 0:
+                        try:
+                            status = inbox.get(timeout=min(remaining, _RECV_POLL_S))
+                        except queue.Empty:
+                            continue
+                        if status.text.startswith("SETUP_SIGNING refused"):
+                            raise GroundError(f"setup signing: {status.text}")
+                    if change.done.is_set():
+                        return
+            finally:
+                self._key_change = None
+        raise VehicleTimeout(
+            f"setup signing: no frame from the vehicle {'signed with the new key' if key else 'unsigned'} "
+            f"after {self.request_retries + 1} attempts of {self.request_timeout_s:g} s"
+        )
+
+    @property
+    def signing_counters(self) -> SigningCounters | None:
+        """Frames from the vehicle by signing verdict, or None without a signing key."""
+        return None if self._signature is None else self._signature.counters
 
     @contextmanager
     def subscribe(self, *types: str) -> Iterator[queue.SimpleQueue[Any]]:
@@ -398,7 +549,7 @@ class GroundClient:
         keeps only one per type). STATUSTEXTs arrive as :class:`StatusText`. Subscribing
         before sending a request means a fast reply cannot be missed.
         """
-        entry = (frozenset(types), queue.SimpleQueue())
+        entry: tuple[frozenset[str], queue.SimpleQueue[Any]] = (frozenset(types), queue.SimpleQueue())
         with self._cond:
             self._subscribers.append(entry)
         try:
@@ -699,11 +850,54 @@ class GroundClient:
         return self._stream_period_us is not None
 
     def engage_offboard(self, rate_hz: float = 20.0) -> None:
-        """Start streaming the current targets if not yet, then switch to OFFBOARD if not in it."""
+        """Start streaming the current targets if not yet, then switch to OFFBOARD if not in it.
+
+        If the vehicle refused a streamed target meanwhile, raises :class:`TargetRefused` with
+        its reason, rather than the OFFBOARD refusal that follows from it."""
+        self._engage(rate_hz, self._target_refusals)
+
+    def _engage(self, rate_hz: float, refusals_before: int) -> None:
         if not self.streaming:
             self.start_stream(rate_hz)
         if self.telemetry().mode is not FlightMode.OFFBOARD:
-            self.set_mode(FlightMode.OFFBOARD)
+            try:
+                self.set_mode(FlightMode.OFFBOARD)
+            except CommandRefused:
+                self._raise_if_target_refused(refusals_before)
+                raise
+
+    def _raise_if_target_refused(self, refusals_before: int) -> bool:
+        """TargetRefused if the vehicle has refused a target since it had refused
+        ``refusals_before``; else False (a predicate for :meth:`wait_until`)."""
+        with self._cond:
+            refusal = self._last_target_refusal if self._target_refusals > refusals_before else None
+        if refusal is not None:
+            raise TargetRefused(refusal.text)
+        return False
+
+    def _fly(
+        self,
+        previous: dict[type, Target],
+        refusals_before: int,
+        reached: Callable[[Telemetry], bool],
+        timeout_s: float,
+        rate_hz: float,
+        what: str,
+    ) -> Telemetry:
+        """Engage OFFBOARD on the targets just set and wait until ``reached``; a refused target
+        fails at once with the vehicle's reason, and the stream goes back to ``previous``."""
+        try:
+            self._engage(rate_hz, refusals_before)
+            return self.wait_until(
+                lambda tel: self._raise_if_target_refused(refusals_before) or reached(tel),
+                timeout_s,
+                what=what,
+            )
+        except TargetRefused:
+            self._targets = previous
+            if not previous:
+                self.stop_stream()
+            raise
 
     def _require_position_target(self) -> None:
         """Without a position target, hold the current position (the vehicle needs one)."""
@@ -747,12 +941,15 @@ class GroundClient:
     ) -> Telemetry:
         goal = target.position_m
         assert goal is not None
+        previous, refusals = self._targets, self._target_refusals
         self.set_position_target(target)
-        self.engage_offboard(rate_hz)
-        return self.wait_until(
+        return self._fly(
+            previous,
+            refusals,
             lambda tel: tel.position_ned_m is not None and math.dist(tel.position_ned_m, goal) <= tolerance_m,
             timeout_s,
-            what=f"goto NED {goal}",
+            rate_hz,
+            f"goto NED {goal}",
         )
 
     def attitude_ned_frd(
@@ -786,14 +983,17 @@ class GroundClient:
         rate_hz: float = 20.0,
     ) -> Telemetry:
         self._require_position_target()
+        previous, refusals = self._targets, self._target_refusals
         self.set_attitude_target(target)
-        self.engage_offboard(rate_hz)
-        return self.wait_until(
+        return self._fly(
+            previous,
+            refusals,
             lambda tel: (
                 tel.q_ned_frd is not None and angle_between(tel.q_ned_frd, target.q_ned_frd) <= tolerance_rad
             ),
             timeout_s,
-            what=f"attitude {target.q_ned_frd}",
+            rate_hz,
+            f"attitude {target.q_ned_frd}",
         )
 
     # ----------------------------------------------------------------- parameters
@@ -919,6 +1119,46 @@ class GroundClient:
                 f"(indices {missing[:10]}{'…' if len(missing) > 10 else ''})"
             )
         return {received[i].param_id: self._decode(received[i]) for i in range(len(received))}
+
+    # ----------------------------------------------------------------- missions and fences
+
+    @property
+    def missions(self) -> MissionClient:
+        """The mission protocol client (:mod:`ground.mission_client`) behind the calls below."""
+        if self._missions is None:
+            self._missions = MissionClient(self)
+        return self._missions
+
+    def upload_mission(self, source: PlanSource) -> None:
+        """Upload a mission: a ``.plan`` or ``.waypoints`` path, or a list of items
+        (:class:`~ground.mission_plan.PlanItem`). All or nothing: the vehicle keeps its old
+        mission if it refuses (:class:`~ground.mission_client.MissionRefused`)."""
+        self.missions.upload(wire_items(source, MissionType.MISSION), MissionType.MISSION)
+
+    def download_mission(self) -> list[PlanItem]:
+        """The vehicle's mission, as items in planner units."""
+        return [PlanItem.from_wire(i) for i in self.missions.download(MissionType.MISSION)]
+
+    def clear_mission(self) -> None:
+        self.missions.clear(MissionType.MISSION)
+
+    def start_mission(self) -> None:
+        """Arm if needed and switch to AUTO.MISSION; progress is recorded from now."""
+        self.missions.start()
+
+    def wait_mission_finished(self, timeout_s: float = 300.0) -> list[Reached]:
+        """Wait (vehicle seconds) for the mission to complete; the items reached, in order."""
+        return self.missions.wait_finished(timeout_s)
+
+    def upload_fence(self, source: PlanSource) -> None:
+        """Upload the geofence of a ``.plan`` (or fence items); all or nothing."""
+        self.missions.upload(wire_items(source, MissionType.FENCE), MissionType.FENCE)
+
+    def download_fence(self) -> list[PlanItem]:
+        return [PlanItem.from_wire(i) for i in self.missions.download(MissionType.FENCE)]
+
+    def clear_fence(self) -> None:
+        self.missions.clear(MissionType.FENCE)
 
 
 def _check_param_name(name: str) -> None:

@@ -31,6 +31,13 @@ class CommandRefused(GroundError):
         super().__init__(f"{text}: {reason}" if reason else text)
 
 
+class TargetRefused(GroundError):
+    """The vehicle refused a target this client streamed; ``str()`` is the vehicle's own
+    STATUSTEXT, e.g. ``position target refused: position magnitude 1e+09 m exceeds the limit
+    10000 m``. It is what a goto or an attitude command fails with, rather than the OFFBOARD
+    refusal ("no target stream") that follows from it."""
+
+
 class ParamError(GroundError):
     """A parameter was unknown, or a PARAM_SET came back with a value other than the one sent."""
 

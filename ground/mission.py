@@ -15,14 +15,14 @@ import math
 import queue
 from collections.abc import Callable, Sequence
 from contextlib import suppress
-from typing import Any
+from typing import Any, TypedDict
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc.modes import FlightMode
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import angle_between
 from fofro_fc.paper import DURATION_S, euler_command_rad, position_command_enu_m
-from fofro_fc.quaternion import angle_between
-from ground.client import GroundClient
+from ground.client import GroundClient, Telemetry
 from ground.errors import GroundError
 from ground.targets import AttitudeTarget, PositionTarget, Target
 
@@ -55,6 +55,12 @@ def _nlerp(a: tuple[float, ...], b: tuple[float, ...], w: float) -> tuple[float,
     q = _lerp(a, b, w)
     n = math.sqrt(sum(x * x for x in q))
     return tuple(x / n for x in q)
+
+
+def _attitude_error_rad(q: tuple[float, ...], q_target: tuple[float, ...]) -> float:
+    """:func:`angle_between` of two attitude samples (scalar-first quaternions)."""
+    (w, x, y, z), (tw, tx, ty, tz) = q, q_target
+    return angle_between((w, x, y, z), (tw, tx, ty, tz))
 
 
 def value_at(
@@ -91,9 +97,22 @@ def tracking_errors(
     return out
 
 
-def error_stats(
-    errors: Sequence[tuple[float, float]], after_s: float = SUMMARY_AFTER_S
-) -> dict[str, float | int | None]:
+ErrorStats = dict[str, float | int | None]  # keys as error_stats() names them
+
+
+class MissionSummary(TypedDict):
+    """What :func:`fly_paper_mission` returns (and ``fofro sitl --out`` writes as JSON)."""
+
+    mission: str
+    duration_s: float
+    rate_hz: float
+    vehicle_time_start_s: float
+    position_error_m: ErrorStats
+    attitude_error_rad: ErrorStats
+    disarmed: bool
+
+
+def error_stats(errors: Sequence[tuple[float, float]], after_s: float = SUMMARY_AFTER_S) -> ErrorStats:
     """RMS and max of ``(t_s, error)`` pairs over all and over ``t ≥ after_s`` (keys as in
     ``fofro paper``'s summary.json); None where there are no samples."""
 
@@ -137,7 +156,7 @@ def fly_paper_mission(
     rate_hz: float = DEFAULT_RATE_HZ,
     disarm: bool = False,
     progress: Callable[[float], None] | None = None,
-) -> dict[str, object]:
+) -> MissionSummary:
     """Fly Section VI from HOLD at the origin and return the tracking summary.
 
     Arms if disarmed, streams the targets at ``rate_hz`` (vehicle time), switches to OFFBOARD,
@@ -186,7 +205,7 @@ def fly_paper_mission(
         samples["LOCAL_POSITION_NED"], samples["POSITION_TARGET_LOCAL_NED"], math.dist, _lerp
     )
     attitude = tracking_errors(
-        samples["ATTITUDE_QUATERNION"], samples["ATTITUDE_TARGET"], angle_between, _nlerp
+        samples["ATTITUDE_QUATERNION"], samples["ATTITUDE_TARGET"], _attitude_error_rad, _nlerp
     )
     if not position or not attitude:
         raise GroundError(
@@ -215,13 +234,12 @@ def _fly(
     mission_t = 0.0
     while mission_t < duration_s:
         until = min(duration_s, mission_t + 0.5)
-        tel = client.wait_until(
-            lambda tel, until=until, seen=seen_offboard: (
-                (tel.vehicle_time_s or 0.0) - t0_s >= until or (seen and tel.mode is not FlightMode.OFFBOARD)
-            ),
-            timeout_s=1.0,
-            what=f"mission time {until:g} s",
-        )
+
+        def done(tel: Telemetry, until: float = until, seen: bool = seen_offboard) -> bool:
+            reached = (tel.vehicle_time_s or 0.0) - t0_s >= until
+            return reached or (seen and tel.mode is not FlightMode.OFFBOARD)
+
+        tel = client.wait_until(done, timeout_s=1.0, what=f"mission time {until:g} s")
         mission_t = (tel.vehicle_time_s or 0.0) - t0_s
         # Right after the switch a heartbeat may still show HOLD: count only from OFFBOARD on.
         if tel.mode is FlightMode.OFFBOARD:

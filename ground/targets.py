@@ -3,7 +3,7 @@
 A :class:`PositionTarget` becomes a SET_POSITION_TARGET_LOCAL_NED and an
 :class:`AttitudeTarget` a SET_ATTITUDE_TARGET. Both are in the MAVLink frames (NED / FRD);
 the ``*_enu`` constructors take the paper's frames (ENU / FLU) and convert through
-:mod:`fofro_fc.frames`, the one conversion module.
+:mod:`fofro_core.frames`, the one conversion module.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc import frames
-from fofro_fc.quaternion import Quat, Vec3, euler123_to_quat, norm, quat_to_euler123
+from fofro_core import frames
+from fofro_core.quaternion import Quat, Vec3, euler123_to_quat, norm, quat_to_euler123
 from fofro_fc.setpoints import QUATERNION_NORM_TOLERANCE
 
 _POSITION_IGNORE = (
@@ -48,7 +48,7 @@ def _check_finite(name: str, values: tuple[float, ...]) -> None:
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     """A heading in ENU (from east, counter-clockwise) → NED (from north, clockwise), rad.
 
-    Computed through the quaternion conversion of :mod:`fofro_fc.frames`, so this module
+    Computed through the quaternion conversion of :mod:`fofro_core.frames`, so this module
     holds no frame formula of its own; the result is wrapped to (-π, π].
     """
     q_ned = frames.quat_enu_flu_to_ned_frd(euler123_to_quat(0.0, 0.0, yaw_enu_rad))

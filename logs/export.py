@@ -5,7 +5,7 @@ Both work from :func:`logs.mcap_log.read_log`, so a truncated log exports what w
 CSV (one file per topic, named after it: ``/fc/step`` → ``fc_step.csv``,
 ``/mavlink/gcs/in/127.0.0.1:14550`` → ``mavlink_gcs_in_127.0.0.1_14550.csv``):
 
-- ``fc_step.csv``: ``step, time_s`` then :data:`logs.records.STEP_FIELDS` (ENU/FLU, SI; ``mode``
+- ``fc_step.csv``: ``step, time_s`` then :data:`fofro_fc.recording.STEP_FIELDS` (ENU/FLU, SI; ``mode``
   as its MAVLink custom_mode number, ``armed`` 0/1), then ``mode_name``. Floats are written with
   ``repr`` so they read back bit for bit.
 - ``mavlink_*.csv``: one row per MAVLink frame of the topic's datagrams: ``step, time_s, msgid,
@@ -38,12 +38,12 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc.cliutil import CliError, progress_printer
-from fofro_fc.modes import FlightMode
-from fofro_fc.udp_link import split_frames
+from fofro_core.cliutil import CliError, output_directory, progress_printer
+from fofro_core.modes import FlightMode
+from fofro_core.udp_link import split_frames
+from fofro_fc.recording import STEP_FIELDS, STEP_RECORD, Kind, unpack_address
 from logs.info import events, parameter_changes, start_parameters
 from logs.mcap_log import FlightLog, LogRecord
-from logs.records import STEP_FIELDS, STEP_RECORD, Kind, unpack_address
 
 MAVLINK_KINDS = (Kind.GCS_IN, Kind.GCS_OUT, Kind.SIM_IN, Kind.SIM_OUT)
 _TLOG_STAMP = struct.Struct(">Q")
@@ -70,7 +70,7 @@ def datagram(record: LogRecord) -> bytes:
 def mavlink_frames(log: FlightLog, kinds: tuple[Kind, ...] = MAVLINK_KINDS) -> Iterator[Frame]:
     """The frames of the log's MAVLink records of ``kinds``, in log order, decoded with
     pymavlink. Datagrams are cut into frames the way the FC cuts them
-    (:func:`fofro_fc.udp_link.split_frames`)."""
+    (:func:`fofro_core.udp_link.split_frames`)."""
     mav = mavlink.MAVLink(None)
     for rec in log.of(*kinds):
         data = datagram(rec)
@@ -164,10 +164,7 @@ def _mode_name(custom_mode: float) -> str:
 def export_csv(log: FlightLog, out_dir: Path) -> list[Path]:
     """Write one CSV per topic into ``out_dir`` (created); returns the files written, sorted.
     See the module docstring for the columns."""
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f"cannot create output directory {out_dir}: {exc.strerror}") from None
+    output_directory(out_dir)
     tick = _progress(len(log.records))
     tables: dict[str, tuple[list[str], list[dict[str, object]]]] = {}
 

@@ -12,10 +12,11 @@ import os
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TextIO
+from typing import Any, TextIO
 
+from fofro_fc.recording import Kind
 from logs.mcap_log import FlightLog, LogRecord
-from logs.records import Kind
+from logs.signing_log import signing_counters
 
 
 @dataclass(frozen=True)
@@ -50,8 +51,8 @@ class ParamChange:
     new: float
 
 
-def events(log: FlightLog) -> Iterable[tuple[LogRecord, dict[str, object]]]:
-    """The EVENT records with their decoded JSON (undecodable ones are skipped)."""
+def events(log: FlightLog) -> Iterable[tuple[LogRecord, dict[str, Any]]]:
+    """The EVENT records with their decoded JSON objects (undecodable ones are skipped)."""
     for rec in log.of(Kind.EVENT):
         try:
             value = json.loads(rec.payload)
@@ -99,7 +100,7 @@ def parameter_changes(log: FlightLog) -> list[ParamChange]:
             continue
         name = str(ev["name"])
         try:
-            new = float(ev["value"])  # type: ignore[arg-type]
+            new = float(ev["value"])
         except (KeyError, TypeError, ValueError):
             continue
         old = current.get(name)
@@ -107,6 +108,37 @@ def parameter_changes(log: FlightLog) -> list[ParamChange]:
             out.append(ParamChange(rec.time_us * 1e-6, rec.step, name, old, new))
         current[name] = new
     return out
+
+
+@dataclass(frozen=True)
+class SimSession:
+    """A new simulator session the FC joined (a restarted simulator)."""
+
+    time_s: float
+    step: int
+    session: int
+    why: str
+
+
+def sim_sessions(log: FlightLog) -> list[SimSession]:
+    """The new simulator sessions, in log order (vehicle time restarts at each)."""
+    return [
+        SimSession(rec.time_us * 1e-6, rec.step, int(ev.get("session", 0)), str(ev.get("why", "")))
+        for rec, ev in events(log)
+        if ev.get("type") == "sim_session"
+    ]
+
+
+def link_counters(log: FlightLog) -> dict[str, dict[str, int]] | None:
+    """The last ``link_counters`` event: the simulator's counters ("sim": steps, resends, late,
+    duplicates...) and the FC's ("fc": repeated, late and refused states, time jumps...)."""
+    last = None
+    for _, ev in events(log):
+        if ev.get("type") == "link_counters":
+            last = ev
+    if last is None:
+        return None
+    return {side: dict(last.get(side) or {}) for side in ("sim", "fc")}
 
 
 def vehicle_time_span(log: FlightLog) -> tuple[float, float] | None:
@@ -118,11 +150,14 @@ def vehicle_time_span(log: FlightLog) -> tuple[float, float] | None:
 
 
 def _fmt_bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024  # type: ignore[assignment]
-    return str(n)
+    if n < 1024:
+        return f"{n} B"
+    size = n / 1024
+    for unit in ("KiB", "MiB"):
+        if size < 1024:
+            return f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size:.1f} GiB"
 
 
 def _table(rows: list[tuple[str, ...]], right: set[int], indent: str = "  ") -> list[str]:
@@ -175,13 +210,20 @@ def format_info(log: FlightLog) -> str:
         field("  stopped at", "unexpected end of file (cut short)" if reason == "EndOfFile" else reason)
         last = f", up to t = {span[1]:.3f} s" if span else ""
         field("  recovered", f"{sum(log.topics.values())} messages, {len(log.records)} records{last}")
+    elif log.stopped:
+        field("Status", f"finished properly, but before the flight ended: {log.stopped}")
     else:
         field("Status", "complete (file finished properly)")
+    config = log.metadata.get("config")
+    every = config.get("step_record_every", 1) if isinstance(config, dict) else 1
+    field(
+        "Step records", "every control step" if every == 1 else f"every {every}th control step (lean profile)"
+    )
 
     lines.append("")
     lines.append("Topics:")
     if log.topics:
-        rows = [("topic", "messages", "rate (Hz)")]
+        rows: list[tuple[str, ...]] = [("topic", "messages", "rate (Hz)")]
         for topic, count in sorted(log.topics.items()):
             rate = f"{count / duration:.1f}" if duration > 0 else "-"
             rows.append((topic, str(count), rate))
@@ -201,6 +243,22 @@ def format_info(log: FlightLog) -> str:
         lines.append("  no mode events")
 
     lines.append("")
+    lines.append("Simulator link (last counters the log holds):")
+    counters = link_counters(log)
+    if counters is None:
+        lines.append("  no counters in the log")
+    else:
+        for side, label in (("sim", "simulator"), ("fc", "flight controller")):
+            values = counters[side]
+            text = ", ".join(f"{name.replace('_', ' ')} {value}" for name, value in values.items())
+            lines.append(f"  {label + ':':<19}{text or 'none reported'}")
+    sessions = sim_sessions(log)
+    if sessions:
+        rows = [("t (s)", "step", "new session", "why")]
+        rows += [(f"{s.time_s:.3f}", str(s.step), str(s.session), s.why) for s in sessions]
+        lines += _table(rows, right={0, 1, 2})
+
+    lines.append("")
     lines.append("Failsafes:")
     fs = failsafes(log)
     if fs:
@@ -209,6 +267,15 @@ def format_info(log: FlightLog) -> str:
         lines += _table(rows, right={0, 1})
     else:
         lines.append("  none")
+
+    signing = signing_counters(log)
+    if signing is not None:
+        c = signing
+        lines.append("")
+        lines.append("MAVLink signing (GCS frames received):")
+        lines.append(f"  accepted {c.accepted} signed, {c.exempt} exempt (HEARTBEAT, RADIO_STATUS); dropped "
+                     f"{c.dropped}: unsigned {c.unsigned}, bad signature {c.bad_signature}, replayed "
+                     f"{c.replayed}, MAVLink 1 {c.mavlink1}")  # fmt: skip
 
     lines.append("")
     lines.append("Parameters changed:")

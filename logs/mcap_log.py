@@ -1,4 +1,13 @@
-"""The flight log as MCAP: records (:mod:`logs.records`) in, channels out, and back.
+"""The flight log as MCAP: records (:mod:`fofro_fc.recording`) in, channels out, and back.
+Writer and reader of the format live in one module (hence its length), so that they change
+together; the batch codec is :mod:`logs.record_batch`.
+
+Two containers (:data:`fofro_fc.recording.LOG_PROFILES`), both read by :func:`read_log`:
+
+- lean (the default): the record stream, every record byte for byte, in columnar batches on
+  ``/fc/records`` (one MCAP message per about one chunk); beside them the views below that
+  are not records: ``/fc/params``, ``/fc/mode``, and the Foxglove channels.
+- full: one MCAP message per record, on the channels below.
 
 Channels (message ``log_time`` = vehicle time, ``publish_time`` = wall time when written,
 ``sequence`` = the control step that consumed or produced the message):
@@ -6,14 +15,16 @@ Channels (message ``log_time`` = vehicle time, ``publish_time`` = wall time when
 - ``/mavlink/gcs/in/<ip>:<port>``, ``/mavlink/gcs/out[/<ip>:<port>]``, ``/mavlink/sim/in``,
   ``/mavlink/sim/out``: raw MAVLink 2 frames (schema ``mavlink.v2.common``), ``out`` without
   an address went to every ground station.
-- ``/fc/step``: one JSON record per control step: references, sliding variables, F_a, M_a,
+- ``/fc/step``: one JSON record per recorded control step: references, sliding variables, F_a, M_a,
   rotor speeds, mode, armed, state (ENU/FLU, SI).
 - ``/fc/wall_clock``, ``/fc/tick``: the wall-clock inputs, for exact replay.
 - ``/fc/events``, ``/fc/params``, ``/fc/mode``: events, parameter values, mode changes.
-- ``/log`` (foxglove.Log), ``/tf`` (foxglove.FrameTransform, world → fofro),
-  ``/vehicle/pose`` and ``/vehicle/target`` (foxglove.PoseInFrame): what Foxglove shows
-  without configuration, at 50 Hz of vehicle time. Foxglove's world is ENU and its body FLU,
-  like the controller's, so only the quaternion order changes (scalar last).
+- the Foxglove channels of :mod:`logs.foxglove_view` (``/tf``, ``/vehicle/pose``,
+  ``/vehicle/target``, ``/vehicle/model``, ``/vehicle/rotors``, ``/vehicle/tracking_error``,
+  ``/vehicle/mode``, ``/log``), the same as the live server's: what Foxglove shows without
+  configuration, at 50 Hz of vehicle time (the lean profile's step records are exactly those).
+- ``/fc/signing``: the signing verdicts of the signed frames of a GCS datagram, for exact
+  replay (a log never holds the key; SETUP_SIGNING frames are kept with theirs redacted).
 """
 
 from __future__ import annotations
@@ -21,38 +32,52 @@ from __future__ import annotations
 import json
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from fofro_fc import __version__
-from fofro_fc.frames import scalar_last
-from fofro_fc.modes import FlightMode
-from logs.records import (
+from fofro_core import __version__
+from fofro_core.modes import FlightMode
+from fofro_core.signing import Verdict
+from fofro_core.wire import HIL_ACTUATOR_CONTROLS
+from fofro_fc.recording import (
     BROADCAST,
+    GROUPS_ADDED_LATER,
     STEP_FIELDS,
+    STEP_GROUPS,
+    STEP_INDEX,
+    STEP_LAYOUT,
     STEP_RECORD,
     Kind,
     encode_json,
     pack_address,
     unpack_address,
 )  # fmt: skip
+from logs.foxglove_view import CHANNELS as FOXGLOVE_CHANNELS
+from logs.foxglove_view import FoxgloveView, channel_schema, stamp
+from logs.record_batch import BATCH_ENCODING, BATCH_SCHEMA, Record, decode_batch, encode_batch
 
 _DOUBLE = struct.Struct("<d")
+BATCH_TOPIC = "/fc/records"
+END_METADATA = "fofro.log_end"  # why a log ended before its flight did (the size limit)
 WRITER_LIBRARY = "fofro logs"
 CHUNK_BYTES = 256 * 1024  # at 1× real time about 0.2 s of log per chunk
-FOXGLOVE_PERIOD_STEPS = 20  # 50 Hz at 1 kHz
 MAVLINK_SCHEMA = "mavlink.v2.common"
 MAVLINK_ENCODING = "mavlink2"
-_SEVERITY_TO_FOXGLOVE = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}  # MAV_SEVERITY → foxglove.Log level
 
+# In /fc/step JSON, mode is a string, armed and saturated are booleans and every other STEP
+# group is an array.
+_MODE, _ARMED, _SATURATED = STEP_INDEX["mode"], STEP_INDEX["armed"], STEP_INDEX["saturated"]
+_FLAGS = {"armed": _ARMED, "saturated": _SATURATED}
+_ARRAY_GROUPS = {name: part for name, part in STEP_GROUPS.items() if name not in ("mode", *_FLAGS)}
+_SATURATED_DESCRIPTION = next(g.description for g in STEP_LAYOUT if g.name == "saturated")
 _STEP_SCHEMA = {
     "title": "fofro.ControlStep",
     "description": "One 1 kHz control step of the FOFRO FC, paper frames: ENU global, FLU body, SI units.",
@@ -62,71 +87,98 @@ _STEP_SCHEMA = {
         "time_s": {"type": "number", "description": "vehicle time"},
         "mode": {"type": "string"},
         "armed": {"type": "boolean"},
+        "saturated": {"type": "boolean", "description": _SATURATED_DESCRIPTION},
         **{
-            name: {"type": "array", "items": {"type": "number"}, "description": text}
-            for name, text in (
-                ("pos_d", "P_d, m"), ("vel_d", "V_d, m/s"), ("acc_d", "A_d, m/s^2"), ("q_d", "Q_d, body→ENU"),
-                ("omega_d", "ω_d, rad/s"), ("omega_dot_d", "ω̇_d, rad/s^2"),
-                ("S", "attitude sliding variable (45)"),
-                ("S_prime", "position sliding variable (56)"), ("F", "F_a, N, FLU"), ("M", "M_a, N·m, FLU"),
-                ("rotor_speed", "Ω_1..Ω_12, airframe units"), ("pos", "P, m"), ("vel", "V, m/s"),
-                ("q", "Q, body→ENU"), ("omega", "ω, rad/s, FLU"),
-            )
+            group.name: {"type": "array", "items": {"type": "number"}, "description": group.description}
+            for group in STEP_LAYOUT
+            if group.name in _ARRAY_GROUPS
         },
     },
-}  # fmt: skip
-_STEP_GROUPS = (
-    ("pos_d", 2, 5), ("vel_d", 5, 8), ("acc_d", 8, 11), ("q_d", 11, 15), ("omega_d", 15, 18),
-    ("omega_dot_d", 18, 21), ("S", 21, 24), ("S_prime", 24, 27), ("F", 27, 30), ("M", 30, 33),
-    ("rotor_speed", 33, 45), ("pos", 45, 48), ("vel", 48, 51), ("q", 51, 55), ("omega", 55, 58),
-)  # fmt: skip
-assert _STEP_GROUPS[-1][2] == len(STEP_FIELDS)
-
-
-def foxglove_schema(name: str) -> dict[str, object]:
-    """A vendored Foxglove JSON Schema (logs/schemas/foxglove, MIT)."""
-    text = resources.files("logs.schemas.foxglove").joinpath(f"{name}.json").read_text()
-    return json.loads(text)
+}
 
 
 def step_to_json(step: int, time_us: int, values: tuple[float, ...]) -> dict[str, object]:
     try:
-        mode = FlightMode.from_custom_mode(int(values[0])).name
+        mode = FlightMode.from_custom_mode(int(values[_MODE])).name
     except ValueError:
-        mode = str(int(values[0]))
-    out: dict[str, object] = {"step": step, "time_s": time_us * 1e-6, "mode": mode, "armed": values[1] != 0.0}
-    for name, a, b in _STEP_GROUPS:
-        out[name] = list(values[a:b])
+        mode = str(int(values[_MODE]))
+    out: dict[str, object] = {
+        "step": step, "time_s": time_us * 1e-6, "mode": mode, "armed": values[_ARMED] != 0.0,
+        "saturated": values[_SATURATED] != 0.0,
+    }  # fmt: skip
+    for name, part in _ARRAY_GROUPS.items():
+        out[name] = list(values[part])
     return out
 
 
-def step_from_json(value: dict[str, object]) -> tuple[float, ...]:
-    """The STEP_RECORD tuple back from ``/fc/step`` JSON (floats round-trip exactly)."""
-    mode = (
-        FlightMode[value["mode"]].custom_mode
-        if value["mode"] in FlightMode.__members__
-        else int(value["mode"])
-    )
-    flat = [float(mode), 1.0 if value["armed"] else 0.0]
-    for name, _, _ in _STEP_GROUPS:
-        flat.extend(value[name])  # type: ignore[arg-type]
+def step_from_json(value: Mapping[str, Any]) -> tuple[float, ...]:
+    """The STEP_RECORD tuple back from ``/fc/step`` JSON (floats round-trip exactly); KeyError or
+    ValueError for JSON that is not a step record. A group that an older log lacks gets its
+    stand-in (:data:`~fofro_fc.recording.GROUPS_ADDED_LATER`)."""
+    mode = value["mode"]
+    if not isinstance(mode, str):
+        raise ValueError(f"/fc/step mode {mode!r} is not a string")
+    custom_mode = FlightMode[mode].custom_mode if mode in FlightMode.__members__ else int(mode)
+    flat = [0.0] * len(STEP_FIELDS)
+    flat[_MODE] = float(custom_mode)
+    for name, index in _FLAGS.items():
+        flat[index] = 1.0 if _group(value, name) else 0.0
+    for name, part in _ARRAY_GROUPS.items():
+        group = _group(value, name)
+        if not isinstance(group, list) or len(group) != part.stop - part.start:
+            raise ValueError(f"/fc/step {name} is not a list of {part.stop - part.start} numbers: {group!r}")
+        flat[part] = group
     return tuple(flat)
 
 
-def _stamp(time_us: int) -> dict[str, int]:
-    return {"sec": time_us // 1_000_000, "nsec": (time_us % 1_000_000) * 1000}
+def _group(value: Mapping[str, Any], name: str) -> Any:
+    """``value[name]``, or its stand-in in a log older than the group (KeyError otherwise)."""
+    if name in value or name not in GROUPS_ADDED_LATER:
+        return value[name]
+    stand_in = GROUPS_ADDED_LATER[name]
+    return value[stand_in] if isinstance(stand_in, str) else stand_in
+
+
+_RECORD_TOPICS = {
+    Kind.SIM_IN: "/mavlink/sim/in", Kind.SIM_OUT: "/mavlink/sim/out", Kind.WALL: "/fc/wall_clock",
+    Kind.TICK: "/fc/tick", Kind.STEP: "/fc/step", Kind.EVENT: "/fc/events", Kind.SIGNING: "/fc/signing",
+}  # fmt: skip
+
+
+def record_topic(kind: int, payload: bytes) -> str:
+    """The channel a record has of its own in a full log (and is listed under in a lean one)."""
+    if kind in (Kind.GCS_IN, Kind.GCS_OUT):
+        addr = unpack_address(payload)[0]
+        base = "/mavlink/gcs/in" if kind == Kind.GCS_IN else "/mavlink/gcs/out"
+        return base if addr == BROADCAST else f"{base}/{addr[0]}:{addr[1]}"
+    return _RECORD_TOPICS[Kind(kind)]
 
 
 class McapLogWriter:
     """Turns the record stream into an MCAP file (see the module docstring)."""
 
-    def __init__(self, output: str | Path | BinaryIO, chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(
+        self,
+        output: str | Path | BinaryIO,
+        chunk_bytes: int = CHUNK_BYTES,
+        batched: bool = False,
+        max_bytes: int | None = None,
+    ) -> None:
         self._file = open(output, "wb") if isinstance(output, str | Path) else output  # noqa: SIM115
+        self._chunk_bytes = chunk_bytes
+        self._batch: list[Record] | None = [] if batched else None
+        self._batch_bytes = 0
+        self._max_bytes = max_bytes
+        self._unchecked_bytes = 0  # message bytes since the size was last checked
+        self._last_time_us = 0
+        self.stopped: str | None = None
+        """Why the writer stopped recording (the size limit), or None."""
         self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"{WRITER_LIBRARY} {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._metadata: dict[str, object] | None = None
+        self._view = FoxgloveView()
 
     def _channel(self, topic: str, schema: str, encoding: str = "json") -> int:
         cid = self._channels.get(topic)
@@ -138,10 +190,10 @@ class McapLogWriter:
                         {"protocol": "MAVLink 2", "dialect": "common", "framing": "one frame per message"}
                     )
                     sid = self._writer.register_schema(schema, "mavlink-dialect", data)
-                elif schema.startswith("foxglove."):
-                    sid = self._writer.register_schema(
-                        schema, "jsonschema", encode_json(foxglove_schema(schema.split(".", 1)[1]))
-                    )
+                elif (view_schema := channel_schema(schema)) is not None:
+                    sid = self._writer.register_schema(schema, "jsonschema", encode_json(view_schema))
+                elif schema == BATCH_SCHEMA:
+                    sid = self._writer.register_schema(schema, "", b"")  # binary: logs.record_batch
                 elif schema == "fofro.ControlStep":
                     sid = self._writer.register_schema(schema, "jsonschema", encode_json(_STEP_SCHEMA))
                 else:
@@ -154,54 +206,82 @@ class McapLogWriter:
     def _put(
         self, topic: str, schema: str, step: int, time_us: int, data: bytes, encoding: str = "json"
     ) -> None:
+        if self.stopped is not None:
+            return
+        self._last_time_us = time_us
         self._writer.add_message(
             self._channel(topic, schema, encoding), time_us * 1000, data, time.time_ns(), step & 0xFFFFFFFF
         )
+        # The MCAP writer ends a chunk about every chunk_bytes of messages: check the limit
+        # then, not only at the periodic flush, which a fast flight outruns.
+        self._unchecked_bytes += len(data)
+        if self._unchecked_bytes >= self._chunk_bytes:
+            self._check_size()
 
     def write(self, kind: int, step: int, time_us: int, payload: bytes) -> None:
         """One record of the FC's stream."""
+        if self.stopped is not None:
+            return
+        if self._batch is not None and kind != Kind.META:  # META is the file's metadata
+            self._batch.append((kind, step, time_us, payload))
+            self._batch_bytes += len(payload)
+            if self._batch_bytes >= self._chunk_bytes:
+                self._write_batch()
         if kind == Kind.META:
-            meta = json.loads(payload)
-            self._metadata = meta
-            self._writer.add_metadata(
-                "fofro", {k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()}
-            )
-            for name, value in meta.get("parameters", {}).items():
-                self._put(
-                    "/fc/params",
-                    "fofro.Parameter",
-                    step,
-                    time_us,
-                    encode_json({"name": name, "value": value}),
-                )
-        elif kind in (Kind.GCS_IN, Kind.GCS_OUT):
-            addr, frame = unpack_address(payload)
-            base = "/mavlink/gcs/in" if kind == Kind.GCS_IN else "/mavlink/gcs/out"
-            topic = base if addr == BROADCAST else f"{base}/{addr[0]}:{addr[1]}"
-            self._put(topic, MAVLINK_SCHEMA, step, time_us, frame, MAVLINK_ENCODING)
-        elif kind in (Kind.SIM_IN, Kind.SIM_OUT):
-            topic = "/mavlink/sim/in" if kind == Kind.SIM_IN else "/mavlink/sim/out"
-            self._put(topic, MAVLINK_SCHEMA, step, time_us, payload, MAVLINK_ENCODING)
-        elif kind in (Kind.WALL, Kind.TICK):
-            topic = "/fc/wall_clock" if kind == Kind.WALL else "/fc/tick"
-            (wall,) = _DOUBLE.unpack(payload)
-            self._put(topic, "fofro.WallClock", step, time_us, encode_json({"wall_s": wall}))
+            self._meta(step, time_us, payload)
         elif kind == Kind.STEP:
-            values = STEP_RECORD.unpack(payload)
-            self._put(
-                "/fc/step",
-                "fofro.ControlStep",
-                step,
-                time_us,
-                encode_json(step_to_json(step, time_us, values)),
-            )
-            if step % FOXGLOVE_PERIOD_STEPS == 0:
-                self._foxglove_poses(step, time_us, values)
+            if self._batch is None:
+                values = STEP_RECORD.unpack(payload)
+                self._put("/fc/step", "fofro.ControlStep", step, time_us,
+                          encode_json(step_to_json(step, time_us, values)))  # fmt: skip
         elif kind == Kind.EVENT:
             self._event(step, time_us, json.loads(payload), payload)
+        elif kind == Kind.SIGNING:
+            if self._batch is None:  # batched, the verdicts are records of the batch
+                verdicts = [Verdict(v).name.lower() for v in payload]
+                self._put(
+                    "/fc/signing", "fofro.SigningVerdicts", step, time_us, encode_json({"verdicts": verdicts})
+                )
+        elif self._batch is None:
+            self._put_raw(kind, step, time_us, payload)
+        self._foxglove(kind, step, time_us, payload)
 
-    def _event(self, step: int, time_us: int, event: dict[str, object], raw: bytes) -> None:
-        self._put("/fc/events", "fofro.Event", step, time_us, raw)
+    def _meta(self, step: int, time_us: int, payload: bytes) -> None:
+        meta = json.loads(payload)
+        self._metadata = meta
+        self._writer.add_metadata(
+            "fofro", {k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()}
+        )
+        for name, value in meta.get("parameters", {}).items():
+            self._put(
+                "/fc/params", "fofro.Parameter", step, time_us, encode_json({"name": name, "value": value})
+            )
+
+    def _put_raw(self, kind: int, step: int, time_us: int, payload: bytes) -> None:
+        """A frame or wall-clock record as its own message (the full profile)."""
+        if kind in (Kind.WALL, Kind.TICK):
+            (wall,) = _DOUBLE.unpack(payload)
+            self._put(
+                record_topic(kind, payload), "fofro.WallClock", step, time_us, encode_json({"wall_s": wall})
+            )
+        elif kind in (Kind.GCS_IN, Kind.GCS_OUT):
+            frame = unpack_address(payload)[1]
+            self._put(record_topic(kind, payload), MAVLINK_SCHEMA, step, time_us, frame, MAVLINK_ENCODING)
+        elif kind in (Kind.SIM_IN, Kind.SIM_OUT):
+            self._put(record_topic(kind, payload), MAVLINK_SCHEMA, step, time_us, payload, MAVLINK_ENCODING)
+
+    def _write_batch(self) -> None:
+        batch = self._batch
+        if not batch:
+            return
+        _, step, time_us, _ = batch[0]
+        self._put(BATCH_TOPIC, BATCH_SCHEMA, step, time_us, encode_batch(batch), BATCH_ENCODING)
+        batch.clear()
+        self._batch_bytes = 0
+
+    def _event(self, step: int, time_us: int, event: Mapping[str, Any], raw: bytes) -> None:
+        if self._batch is None:  # batched, the events are records of the batch
+            self._put("/fc/events", "fofro.Event", step, time_us, raw)
         if event.get("type") == "param":
             self._put(
                 "/fc/params",
@@ -212,44 +292,42 @@ class McapLogWriter:
             )
         elif event.get("type") == "mode":
             self._put("/fc/mode", "fofro.ModeChange", step, time_us, raw)
-        elif event.get("type") == "statustext":
-            log = {
-                "timestamp": _stamp(time_us), "level": _SEVERITY_TO_FOXGLOVE.get(int(event["severity"]), 2),
-                "message": event["text"], "name": "fofro_fc", "file": "", "line": 0,
-            }  # fmt: skip
-            self._put("/log", "foxglove.Log", step, time_us, encode_json(log))
 
-    def _foxglove_poses(self, step: int, time_us: int, v: tuple[float, ...]) -> None:
-        stamp = _stamp(time_us)
-        qx, qy, qz, qw = scalar_last((v[51], v[52], v[53], v[54]))
-        position = {"x": v[45], "y": v[46], "z": v[47]}
-        orientation = {"x": qx, "y": qy, "z": qz, "w": qw}
-        tf = {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "fofro",
-              "translation": position, "rotation": orientation}  # fmt: skip
-        self._put("/tf", "foxglove.FrameTransform", step, time_us, encode_json(tf))
-        pose = {
-            "timestamp": stamp,
-            "frame_id": "world",
-            "pose": {"position": position, "orientation": orientation},
-        }
-        self._put("/vehicle/pose", "foxglove.PoseInFrame", step, time_us, encode_json(pose))
-        tx, ty, tz, tw = scalar_last((v[11], v[12], v[13], v[14]))
-        target = {
-            "timestamp": stamp,
-            "frame_id": "world",
-            "pose": {
-                "position": {"x": v[2], "y": v[3], "z": v[4]},
-                "orientation": {"x": tx, "y": ty, "z": tz, "w": tw},
-            },
-        }
-        self._put("/vehicle/target", "foxglove.PoseInFrame", step, time_us, encode_json(target))
+    def _foxglove(self, kind: int, step: int, time_us: int, payload: bytes) -> None:
+        for topic, data in self._view.messages(kind, step, time_us, payload):
+            self._put(topic, FOXGLOVE_CHANNELS[topic], step, time_us, data)
 
     def flush(self) -> None:
-        """End the current chunk and push it to the file (crash safety)."""
+        """End the current chunk and push it to the file (crash safety); past ``max_bytes``,
+        stop recording (:attr:`stopped` says why)."""
+        if self.stopped is not None:
+            return
+        self._write_batch()
+        self._writer.flush()
+        self._file.flush()
+        self._check_size()
+
+    def _check_size(self) -> None:
+        self._unchecked_bytes = 0
+        if self.stopped is None and self._max_bytes is not None and self._file.tell() >= self._max_bytes:
+            self._stop(
+                f"the log reached its size limit of {self._max_bytes / 2**20:g} MiB; recording stopped"
+            )
+
+    def _stop(self, reason: str) -> None:
+        """No more records: say so on /log and in the file's metadata, then finish the file."""
+        self._put("/log", FOXGLOVE_CHANNELS["/log"], 0, self._last_time_us, encode_json({
+            "timestamp": stamp(self._last_time_us), "level": 3, "message": reason,
+            "name": "fofro logger", "file": "", "line": 0,
+        }))  # fmt: skip
+        self.stopped = reason  # no message after the /log one
+        self._writer.add_metadata(END_METADATA, {"reason": reason})
         self._writer.flush()
         self._file.flush()
 
     def close(self) -> None:
+        if self.stopped is None:
+            self._write_batch()
         self._writer.finish()
         self._file.close()
 
@@ -279,10 +357,24 @@ class FlightLog:
     records: list[LogRecord] = field(default_factory=list)
     topics: dict[str, int] = field(default_factory=dict)
     truncated: str | None = None  # why reading stopped early, or None
+    stopped: str | None = None  # why the logger stopped recording before the flight ended, or None
 
     def of(self, *kinds: Kind) -> Iterator[LogRecord]:
         wanted = set(kinds)
         return (r for r in self.records if r.kind in wanted)
+
+    def step_times(self) -> dict[int, int]:
+        """Control step → the vehicle time (µs) of the state it ran on, in step order: from
+        the HIL_ACTUATOR_CONTROLS every step answers with (STEP records may be decimated).
+        A frame the same as the one before, sequence number and all, is the answer to a state
+        the simulator resent, not a step (it is recorded under the step that comes next)."""
+        times: dict[int, int] = {}
+        last = b""
+        for r in self.of(Kind.SIM_OUT):
+            if HIL_ACTUATOR_CONTROLS.matches(r.payload) and r.payload != last:
+                times[r.step] = r.time_us
+                last = r.payload
+        return times
 
 
 def _record_from_message(topic: str, msg: Message) -> LogRecord | None:
@@ -310,7 +402,19 @@ def _record_from_message(topic: str, msg: Message) -> LogRecord | None:
         )
     if topic == "/fc/events":
         return LogRecord(Kind.EVENT, step, time_us, msg.data, topic)
+    if topic == "/fc/signing":
+        verdicts = bytes(Verdict[name.upper()] for name in json.loads(msg.data)["verdicts"])
+        return LogRecord(Kind.SIGNING, step, time_us, verdicts, topic)
     return None
+
+
+def _add_batch(log: FlightLog, data: bytes) -> None:
+    """The records of a lean log's batch, listed under the topics a full log has for them."""
+    topics, records = log.topics, log.records
+    for kind, step, time_us, payload in decode_batch(data):
+        topic = record_topic(kind, payload)
+        topics[topic] = topics.get(topic, 0) + 1
+        records.append(LogRecord(Kind(kind), step, time_us, payload, topic))
 
 
 def read_log(path: str | Path) -> FlightLog:
@@ -340,16 +444,31 @@ def read_log(path: str | Path) -> FlightLog:
                     channels[record.id] = record.topic
                 elif isinstance(record, Message):
                     topic = channels.get(record.channel_id, "?")
+                    if topic == BATCH_TOPIC:
+                        _add_batch(log, record.data)
+                        continue
                     log.topics[topic] = log.topics.get(topic, 0) + 1
                     rec = _record_from_message(topic, record)
                     if rec is not None:
                         log.records.append(rec)
                 elif isinstance(record, Metadata) and record.name == "fofro":
                     log.metadata = {k: _maybe_json(v) for k, v in record.metadata.items()}
+                elif isinstance(record, Metadata) and record.name == END_METADATA:
+                    log.stopped = record.metadata.get("reason", "")
                 elif isinstance(record, Schema):
                     continue
-        except (McapError, EOFError, ValueError, KeyError, struct.error, OSError) as exc:
+        except (
+            McapError,
+            EOFError,
+            ValueError,
+            KeyError,
+            TypeError,
+            struct.error,
+            OSError,
+        ) as exc:  # BatchFormatError too
             log.truncated = _damage(exc)
+        except (zstandard.ZstdError, RuntimeError) as exc:  # RuntimeError: lz4.frame's corrupt data
+            log.truncated = f"a chunk cannot be decompressed: corrupt data ({type(exc).__name__}: {exc})"
     if not log.metadata and ours and log.truncated:
         return log  # our file, cut before its metadata: nothing to recover, but say so
     if not log.metadata:

@@ -1,5 +1,5 @@
 """``fofro log plot``: Flight-Review-style PNG plots of a flight log, and the figure helpers
-that ``fofro paper`` (:mod:`logs.paper_report`) shares for the paper's Figs. 5-7.
+that ``fofro paper`` (:mod:`fofro.paper_report`) shares for the paper's Figs. 5-7.
 
 Everything is drawn from the per-control-step records (``/fc/step``, :data:`STEP_FIELDS`), in
 the controller's frames: position and references in ENU (m), the attitude quaternion Q from
@@ -26,9 +26,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from fofro_fc.cliutil import CliError
-from fofro_fc.modes import FlightMode
-from logs.records import STEP_FIELDS, STEP_RECORD, Kind
+from fofro_core.cliutil import CliError
+from fofro_core.modes import FlightMode
+from fofro_fc.recording import STEP_FIELDS, STEP_RECORD, Kind
 
 if TYPE_CHECKING:
     from logs.mcap_log import FlightLog
@@ -36,6 +36,10 @@ if TYPE_CHECKING:
 MAX_PLOT_POINTS = 20_000
 DPI = 110
 TIME_LABEL = "vehicle time [s]"
+# Rotor speed Ω is in the airframe's own unit (for the paper airframe, the paper's unstated
+# one: ERRATA 14). Every figure names it the same way.
+ROTOR_SPEED_UNIT = "airframe unit"
+ROTOR_SPEED_LABEL = f"Ω [{ROTOR_SPEED_UNIT}]"
 LEGEND_HEIGHT_IN = 0.5  # room kept under the panels for the mode legend
 ROTOR_PAIR_PANELS = ((1, 3), (2, 4), (5, 7), (6, 8), (9, 11), (10, 12))  # opposed pairs (ERRATA 4)
 PLOT_FILES = (
@@ -57,10 +61,16 @@ class PlotError(CliError):
 
 
 class _StepLike(Protocol):
-    kind: Kind
-    step: int
-    time_us: int
-    payload: bytes
+    """A log record or a replay output (read-only attributes: outputs are frozen)."""
+
+    @property
+    def kind(self) -> Kind: ...
+    @property
+    def step(self) -> int: ...
+    @property
+    def time_us(self) -> int: ...
+    @property
+    def payload(self) -> bytes: ...
 
 
 # -- data ---------------------------------------------------------------------------------
@@ -135,6 +145,10 @@ class StepTable:
         """S (45) then S' (56), shape (n, 6)."""
         return self.block("S_1", 6)
 
+    def state(self) -> np.ndarray:
+        """The vehicle state X..wz (P, V, Q, ω in ENU/FLU), shape (n, 13)."""
+        return self.values[:, _COLUMN["X"] : _COLUMN["wz"] + 1]
+
     def subset(self, index: np.ndarray | slice) -> StepTable:
         return StepTable(self.step[index], self.t_s[index], self.values[index])
 
@@ -147,7 +161,7 @@ def step_table(records: Iterable[_StepLike]) -> StepTable:
 def quaternion_error(q: np.ndarray, q_d: np.ndarray) -> np.ndarray:
     """Q_e = Q_d⁻¹ ⊗ Q (36) per row, hemisphere q0e ≥ 0 (ERRATA 15), shape (n, 4).
 
-    The same operations in the same order as :func:`fofro_fc.quaternion.multiply`, so the
+    The same operations in the same order as :func:`fofro_core.quaternion.multiply`, so the
     result matches the scalar code bit for bit.
     """
     a0, a1, a2, a3 = q_d[:, 0], -q_d[:, 1], -q_d[:, 2], -q_d[:, 3]
@@ -306,12 +320,13 @@ def figure_tracking_errors(
         ax_p.plot(t, position_err[:, i], label=f"{name} - {name}d")
     ax_p.set_ylabel("position error [m]")
     ax_p.set_title("Fig. 5: position and quaternion tracking errors")
-    ax_p.legend(loc="upper right")
+    # Legends beside the panels, so that none hides the errors they label.
+    ax_p.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small", frameon=False)
     ax_q.plot(t, qe[:, 0] - 1.0, label="q0e - 1")
     for i in range(1, 4):
         ax_q.plot(t, qe[:, i], label=f"q{i}e")
     ax_q.set_ylabel("quaternion error [-]")
-    ax_q.legend(loc="upper right")
+    ax_q.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small", frameon=False)
     if norms is not None:
         pos_norm, att, pos_label, att_label = norms
         axes[1].plot(t, pos_norm, color="k", lw=1, label=pos_label)
@@ -323,40 +338,54 @@ def figure_tracking_errors(
     axes[-1].set_xlabel(xlabel)
     for ax in axes:
         ax.grid(True, alpha=0.3)
+    fig.align_ylabels(axes)
     return fig
 
 
 def figure_control(t: np.ndarray, force: np.ndarray, torque: np.ndarray, xlabel: str = "time [s]") -> Figure:
-    """Fig. 6: commanded body force F_a (N) and torque M_a (N·m), both FLU."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    for i, name in enumerate(("Fx", "Fy", "Fz")):
-        ax1.plot(t, force[:, i], label=name)
-    ax1.set_ylabel("force F_a (body FLU) [N]")
-    ax1.set_title("Fig. 6: control force and torque")
-    for i, name in enumerate(("Mx", "My", "Mz")):
-        ax2.plot(t, torque[:, i], label=name)
-    ax2.set_ylabel("torque M_a (body FLU) [N·m]")
-    ax2.set_xlabel(xlabel)
-    for ax in (ax1, ax2):
-        ax.legend(loc="upper right")
-        ax.grid(True, alpha=0.3)
+    """Fig. 6: commanded body force F_a (N) and torque M_a (N·m), both FLU, one panel per
+    component (forces left, torques right), each scaled to its own range.
+
+    One shared scale hid components behind each other: in the paper scenario the 1206-N
+    ``Fy`` spike at 5.09 s sits under the ``Fz`` trace, and the torques other than the 37-N·m
+    ``My`` peak are flat lines. The legend of each panel names its peak |value| and when.
+    """
+    fig, axes = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True)
+    for column, (values, names, unit) in enumerate(
+        ((force, ("Fx", "Fy", "Fz"), "N"), (torque, ("Mx", "My", "Mz"), "N·m"))
+    ):
+        for i, name in enumerate(names):
+            ax = axes[i, column]
+            peak = int(np.argmax(np.abs(values[:, i]))) if len(t) else 0
+            label = f"{name}: peak {values[peak, i]:.4g} {unit} at {t[peak]:.2f} s" if len(t) else name
+            ax.plot(t, values[:, i], color=f"C{i}", lw=1.0, label=label)
+            ax.set_ylabel(f"{name} [{unit}]")
+            ax.legend(loc="upper right", fontsize="small")
+            ax.grid(True, alpha=0.3)
+        axes[-1, column].set_xlabel(xlabel)
+    axes[0, 0].set_title("force F_a (body FLU)")
+    axes[0, 1].set_title("torque M_a (body FLU)")
+    fig.suptitle("Fig. 6: control force and torque")
+    fig.align_ylabels(axes[:, 0])
+    fig.align_ylabels(axes[:, 1])
     return fig
 
 
-def figure_rotor_speeds(
-    t: np.ndarray, omega: np.ndarray, xlabel: str = "time [s]", unit: str = "paper unit"
-) -> Figure:
-    """Fig. 7: the 12 rotor speeds Ω_1..Ω_12 (shape (n, 12)), one opposed pair (j, j+2) per panel."""
+def figure_rotor_speeds(t: np.ndarray, omega: np.ndarray, xlabel: str = "time [s]") -> Figure:
+    """Fig. 7: the 12 rotor speeds Ω_1..Ω_12 (shape (n, 12), :data:`ROTOR_SPEED_UNIT`), one
+    opposed pair (j, j+2) per panel."""
     fig, axes = plt.subplots(3, 2, figsize=(10, 7.5), sharex=True)
     for ax, (j, k) in zip(axes.flat, ROTOR_PAIR_PANELS):
         ax.plot(t, omega[:, j - 1], label=f"Ω{j}")
         ax.plot(t, omega[:, k - 1], label=f"Ω{k}")
-        ax.set_ylabel(f"rotor speed [{unit}]")
+        ax.set_ylabel(ROTOR_SPEED_LABEL)
         ax.legend(loc="upper right")
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel(xlabel)
-    fig.suptitle("Fig. 7: rotor speeds (one rotor of each pair spins)")
+    fig.align_ylabels(axes[:, 0])
+    fig.align_ylabels(axes[:, 1])
+    fig.suptitle(f"Fig. 7: rotor speeds Ω [{ROTOR_SPEED_UNIT}] (one rotor of each pair spins)")
     return fig
 
 
@@ -381,6 +410,7 @@ def figure_beside_reference(
         ax.grid(True, alpha=0.3)
     axes[0, 0].set_title(title)
     axes[-1, 0].set_xlabel(xlabel)
+    fig.align_ylabels(axes[:, 0])  # tick labels of different widths put them at different x
     return fig
 
 
@@ -397,6 +427,7 @@ def figure_sliding(t: np.ndarray, sliding: np.ndarray, xlabel: str = TIME_LABEL)
     for ax in (ax1, ax2):
         ax.legend(loc="upper right")
         ax.grid(True, alpha=0.3)
+    fig.align_ylabels((ax1, ax2))
     return fig
 
 
@@ -453,7 +484,7 @@ def plot_log(log: FlightLog, out_dir: Path) -> list[Path]:
         labels=("ω", "ω_d"),
     ))  # fmt: skip
     figures.append(figure_control(t, view.force(), view.torque(), xlabel=TIME_LABEL))
-    figures.append(figure_rotor_speeds(t, view.rotor_speeds(), xlabel=TIME_LABEL, unit="airframe unit"))
+    figures.append(figure_rotor_speeds(t, view.rotor_speeds(), xlabel=TIME_LABEL))
     figures.append(figure_sliding(t, view.sliding()))
 
     paths = []

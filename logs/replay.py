@@ -12,18 +12,30 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc import airframe as airframe_mod
-from fofro_fc.onboard import COMPONENT_ID, SYSTEM_ID, Onboard, OnboardConfig
+from fofro_core import airframe as airframe_mod
+from fofro_core.constants import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID
+from fofro_core.signing import unsigned_frame
+from fofro_core.udp_link import Address, MavlinkCodec
+from fofro_fc.onboard import Onboard, OnboardConfig
 from fofro_fc.params import Parameters
-from fofro_fc.udp_link import Address, MavlinkCodec
-from logs.mcap_log import FlightLog
-from logs.recorder import Recorder
-from logs.records import OUTPUT_KINDS, STEP_FIELDS, STEP_RECORD, Kind, unpack_address
+from fofro_fc.recording import (
+    CONTROL_OUTPUT_KINDS,
+    OUTPUT_KINDS,
+    STEP_FIELDS,
+    STEP_RECORD,
+    Kind,
+    pack_address,
+    unpack_address,
+)
+from fofro_fc.sign_control import replay_start_key
+from logs.mcap_log import FlightLog, LogRecord
+from logs.recorder import BufferedRecorder
 
 _DOUBLE = struct.Struct("<d")
 
@@ -33,10 +45,11 @@ class ReplayError(ValueError):
 
 
 class OfflineLink(MavlinkCodec):
-    """A link with no socket: what the FC sends is captured by its recorder."""
+    """A link with no socket: what the FC sends is captured by its recorder. ``mavlink1`` as
+    on the live link (the simulator link takes MAVLink 2 only)."""
 
-    def __init__(self, address: Address) -> None:
-        super().__init__(SYSTEM_ID, COMPONENT_ID)
+    def __init__(self, address: Address, mavlink1: bool = True) -> None:
+        super().__init__(VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, mavlink1)
         self.address = address
 
     def send_bytes(self, frame: bytes, addr: Address) -> None:
@@ -54,7 +67,7 @@ class Output:
     payload: bytes
 
 
-class CaptureRecorder(Recorder):
+class CaptureRecorder(BufferedRecorder):
     """Keeps the replayed FC's records in memory, in order."""
 
     def __init__(self) -> None:
@@ -77,65 +90,98 @@ class Divergence:
 
 @dataclass
 class ReplayResult:
+    """``outputs_compared`` of the log's outputs were compared with the replay's, and the
+    first difference is ``divergence``; ``replayed`` holds every record the replay produced.
+    ``cut_step``: the step the log ends inside of (:func:`ends_inside_step`), whose outputs
+    past the log's end are not compared."""
+
     outputs_compared: int
     divergence: Divergence | None
     replayed: list[Output]
+    cut_step: int | None = None
 
     @property
     def identical(self) -> bool:
         return self.divergence is None
 
 
-def _parameters(log: FlightLog, overrides: dict[str, float]) -> Parameters:
+def logged_parameters(log: FlightLog, overrides: Mapping[str, float] | None = None) -> Parameters:
+    """The FC's parameter table at the logged flight's start (the log's metadata), with
+    ``overrides`` applied; ReplayError if the log has none, ParameterError for an unknown or
+    out-of-range override."""
     params = Parameters()
     logged = log.metadata.get("parameters")
     if not isinstance(logged, dict):
         raise ReplayError(f"{log.path}: the log has no parameter values in its metadata")
     for name, value in logged.items():
         params.set(name, value)
-    for name, value in overrides.items():
-        params.set(name, value)  # ParamError names an unknown or out-of-range one
+    for name, value in (overrides or {}).items():
+        params.set(name, value)
     return params
 
 
 def build_replay_fc(
     log: FlightLog, overrides: dict[str, float] | None = None
 ) -> tuple[Onboard, CaptureRecorder]:
-    meta = log.metadata
-    if not isinstance(meta.get("airframe"), dict) or not isinstance(meta.get("config"), dict):
+    logged_airframe, cfg = log.metadata.get("airframe"), log.metadata.get("config")
+    if not isinstance(logged_airframe, dict) or not isinstance(cfg, dict):
         raise ReplayError(f"{log.path}: the log's metadata lacks the airframe or the FC configuration")
-    airframe = airframe_mod.from_mapping(meta["airframe"], source=f"{log.path} metadata")  # type: ignore[arg-type]
-    cfg = meta["config"]
-    config = OnboardConfig(
-        sim_address=tuple(cfg["sim_address"]),  # type: ignore[index,arg-type]
-        gcs_outputs=tuple(tuple(a) for a in cfg["gcs_outputs"]),  # type: ignore[index,misc]
-        origin=tuple(cfg["origin"]),  # type: ignore[index,arg-type]
-    )
-    params = _parameters(log, overrides or {})
+    airframe = airframe_mod.from_mapping(logged_airframe, source=f"{log.path} metadata")
+    try:
+        lat, lon, alt = cfg["origin"]
+        config = OnboardConfig(
+            sim_address=_address(cfg["sim_address"]),
+            gcs_outputs=tuple(_address(a) for a in cfg["gcs_outputs"]),
+            origin=(float(lat), float(lon), float(alt)),
+            step_record_every=int(cfg.get("step_record_every", 1)),  # logs before lean ones: 1
+            # The log holds no key: a stand-in says whether one was set, and the logged
+            # verdicts (Kind.SIGNING) stand in for checking signatures.
+            signing_key=replay_start_key(bool(cfg.get("signing", False))),
+            signing_from_log=True,
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ReplayError(
+            f"{log.path}: the FC configuration in the log's metadata is malformed: {exc!r}"
+        ) from None
+    params = logged_parameters(log, overrides)
     wall = [0.0]
     capture = CaptureRecorder()
     fc = Onboard(
         airframe, params, config, wall_clock=lambda: wall[0], recorder=capture,
-        links=(OfflineLink(config.sim_address), OfflineLink(("127.0.0.1", 0))),
+        links=(OfflineLink(config.sim_address, mavlink1=False), OfflineLink(("127.0.0.1", 0))),
     )  # fmt: skip
     capture.records.clear()  # the replay's own META is not an output to compare
     return fc, capture
 
 
+def _address(value: Any) -> Address:
+    """A logged (host, port) pair (JSON); TypeError or ValueError if it is not one."""
+    host, port = value
+    return str(host), int(port)
+
+
 def replay(
-    log: FlightLog, overrides: dict[str, float] | None = None, progress: Callable[[float], None] | None = None
+    log: FlightLog,
+    overrides: dict[str, float] | None = None,
+    progress: Callable[[float], None] | None = None,
+    control_only: bool = False,
 ) -> ReplayResult:
-    """Feed the log's inputs to a fresh FC and compare its outputs with the logged ones."""
+    """Feed the log's inputs to a fresh FC and compare its outputs with the logged ones: all of
+    them, or with ``control_only`` the control path (:data:`CONTROL_OUTPUT_KINDS`)."""
+    compared = CONTROL_OUTPUT_KINDS if control_only else OUTPUT_KINDS
     if not any(r.kind == Kind.SIM_IN for r in log.records):
         source = log.metadata.get("source", "the FC was never given a state")
         raise ReplayError(f"{log.path}: nothing to replay: the log has no FC inputs ({source})")
     fc, capture = build_replay_fc(log, overrides)
-    expected = [Output(r.kind, r.step, r.time_us, r.payload) for r in log.records if r.kind in OUTPUT_KINDS]
-    total = len(log.records)
-    for i, rec in enumerate(log.records):
+    expected = [_as_replayed(r) for r in log.records if r.kind in compared]
+    records = log.records
+    total = len(records)
+    for i, rec in enumerate(records):
         if rec.kind == Kind.WALL:
             fc.set_wall_time(_double(rec.payload))
         elif rec.kind == Kind.GCS_IN:
+            if i + 1 < total and records[i + 1].kind == Kind.SIGNING:
+                fc.signing.use_logged_verdicts(records[i + 1].payload)
             addr, data = unpack_address(rec.payload)
             fc.handle_gcs_datagram(data, addr)
         elif rec.kind == Kind.SIM_IN:
@@ -144,13 +190,38 @@ def replay(
             fc.wall_tasks(_double(rec.payload))
         if progress is not None and i % 20000 == 0:
             progress(i / total)
-    replayed = [r for r in capture.records if r.kind in OUTPUT_KINDS]
-    if log.truncated:
-        # The cut lost the outputs of the last inputs that survived: compare what both have.
-        replayed = replayed[: len(expected)]
-    return ReplayResult(
-        min(len(expected), len(replayed)), first_divergence(expected, replayed), capture.records
-    )
+    replayed = [r for r in capture.records if r.kind in compared]
+    cut_step = ends_inside_step(log, expected, replayed)
+    divergence = first_divergence(expected, replayed if cut_step is None else replayed[: len(expected)])
+    if divergence is not None:
+        cut_step = None  # the log is not a prefix of the replay: the cut explains nothing
+    return ReplayResult(min(len(expected), len(replayed)), divergence, capture.records, cut_step)
+
+
+def ends_inside_step(log: FlightLog, expected: list[Output], replayed: list[Output]) -> int | None:
+    """The control step a log ends inside of, or None if it ends after a complete one.
+
+    A log is a prefix of the FC's record stream: a ``kill -9`` of the FC leaves what reached
+    the logger, which finishes the file (possibly inside a step), and a damaged file is read
+    up to its last good chunk. The outputs the replay produces past the log's last record,
+    tagged with that record's step or later, are then missing from the log, not a divergence.
+    """
+    if len(replayed) <= len(expected) or not log.records:
+        return None
+    last_step = log.records[-1].step
+    if replayed[len(expected)].step < last_step:
+        return None  # an extra output before the end: a divergence, not a cut
+    return last_step
+
+
+def _as_replayed(record: LogRecord) -> Output:
+    """A logged output as the replayed FC produces it: without the key it cannot sign, so a
+    signed GCS frame is compared by its unsigned form (signature apart, every byte counts)."""
+    payload = record.payload
+    if record.kind == Kind.GCS_OUT:
+        addr, frame = unpack_address(payload)
+        payload = pack_address(addr) + unsigned_frame(frame)
+    return Output(record.kind, record.step, record.time_us, payload)
 
 
 def _double(payload: bytes) -> float:

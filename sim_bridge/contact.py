@@ -33,8 +33,8 @@ from functools import cached_property
 
 import numpy as np
 
-from fofro_fc.airframe import Airframe
-from fofro_fc.quaternion import IDENTITY, Quat, Vec3, to_dcm
+from fofro_core.airframe import Airframe
+from fofro_core.quaternion import IDENTITY, Quat, Vec3, to_dcm
 
 # The paper gives only the rotor arm offsets L1 (top) and L2 (bottom) of eq. (4); the hull
 # adds a rotor-guard margin to those and a horizontal half-width for the rotor discs.

@@ -7,10 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from paper_model import wrench_eq3_eq4
 from scipy.optimize import brentq
 
-from fofro_fc import airframe
-from fofro_fc.airframe import ROTOR_PAIRS, AirframeError
+from fofro_core import airframe
+from fofro_core.airframe import ROTOR_PAIRS, AirframeError
 
 PAPER_MAPPING = {
     "name": "test",
@@ -50,19 +51,6 @@ def _toml_num(x) -> str:
     if isinstance(x, float) and math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return repr(x)
-
-
-def wrench_eq3_eq4(omega: np.ndarray, ct: float, cm: float, l1: float, l2: float) -> np.ndarray:
-    """Eqs. (3), (4) with (17), written out exactly as printed (1-based rotor numbers)."""
-    F = {i + 1: ct * omega[i] ** 2 for i in range(12)}
-    tau = {i + 1: cm * omega[i] ** 2 for i in range(12)}
-    fx = -(F[1] - F[3] + F[5] - F[7])
-    fy = -(F[2] - F[4] + F[6] - F[8])
-    fz = -(F[9] + F[10] - F[11] - F[12])
-    mx = tau[1] - tau[3] - tau[5] + tau[7] + (F[2] - F[4]) * l1 - (F[6] - F[8]) * l2
-    my = -tau[2] + tau[4] + tau[6] - tau[8] - (F[1] - F[3]) * l1 + (F[5] - F[7]) * l2
-    mz = tau[9] - tau[10] - tau[11] + tau[12]
-    return np.array([fx, fy, fz, mx, my, mz])
 
 
 def gamma_eq22(ct: float, cm: float, l1: float, l2: float) -> np.ndarray:
@@ -292,3 +280,83 @@ def test_airframe_is_immutable():
     af = airframe.paper()
     with pytest.raises(AttributeError):
         af.mass_kg = 1.0  # type: ignore[misc]
+
+
+# ---------------------------------------------------------------- rotor limits and lag (issue 10)
+
+
+def test_paper_airframe_has_no_motor_limit_and_no_lag():
+    af = airframe.paper()
+    assert af.omega_max is None and af.omega_min == 0.0 and af.motor_time_constant_s == 0.0
+    # The FC can still command no more than the actuator link's full scale.
+    assert af.rotor_speed_limit == af.rotor_speed_max == 50.0
+    assert "omega_max" not in af.to_dict()
+
+
+def test_realistic_airframe_limits_below_the_paper_peak_and_lags():
+    af = airframe.realistic()
+    paper = airframe.paper()
+    assert af.name == "fofro-realistic"
+    # The paper vehicle with actuators added: every rigid-body and rotor coefficient is the same.
+    same = ("mass_kg", "gravity_mps2", "thrust_coefficient", "torque_coefficient", "arm_top_m",
+            "arm_bottom_m", "inertia_kgm2")  # fmt: skip
+    assert all(getattr(af, k) == getattr(paper, k) for k in same)
+    assert af.omega_max is not None and af.omega_max < 36.3  # the paper's peak demand (t = 5.09 s)
+    hover = math.sqrt(af.mass_kg * af.gravity_mps2 / (2.0 * af.thrust_coefficient))
+    assert af.omega_min < hover < af.omega_max
+    assert 0.01 <= af.motor_time_constant_s <= 0.1  # a few tens of ms
+    assert af.rotor_speed_max == af.omega_max == af.rotor_speed_limit  # link full scale defaults to it
+
+
+@pytest.mark.parametrize("name", ["realistic", "fofro-realistic", "paper", "fofro-paper"])
+def test_shipped_airframes_load_by_name(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no file of that name here
+    expected = airframe.realistic() if "realistic" in name else airframe.paper()
+    assert airframe.load(name) == expected
+
+
+def test_a_file_wins_over_a_shipped_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "realistic").write_text(toml_text(mapping(name="mine")))
+    assert airframe.load("realistic").name == "mine"
+
+
+def test_rotor_limit_keys_round_trip_through_toml(tmp_path):
+    data = mapping(omega_max=30.0, omega_min=3.0, motor_time_constant_s=0.02, rotor_speed_max=40.0)
+    af = airframe.from_mapping(data)
+    assert (af.omega_max, af.omega_min, af.motor_time_constant_s) == (30.0, 3.0, 0.02)
+    assert af.rotor_speed_limit == 30.0 and af.rotor_speed_max == 40.0
+    path = tmp_path / "limits.toml"
+    path.write_text(toml_text(af.to_dict()))
+    assert airframe.load(path) == af
+
+
+def test_link_full_scale_defaults_to_omega_max():
+    data = mapping(omega_max=30.0)
+    del data["rotor_speed_max"]
+    assert airframe.from_mapping(data).rotor_speed_max == 30.0
+
+
+@pytest.mark.parametrize("data, fragments", [
+    (mapping(omega_max=5.0, omega_min=5.0), ["'omega_max' 5.0", "'omega_min' 5.0"]),
+    (mapping(omega_max=4.0, omega_min=5.0), ["'omega_max' 4.0", "above 'omega_min' 5.0"]),
+    (mapping(omega_max=0.0), ["'omega_max' 0.0"]),
+    (mapping(omega_max=-3.0), ["'omega_max' -3.0"]),
+    (mapping(omega_max=math.nan), ["'omega_max'", "nan"]),
+    (mapping(omega_max="25"), ["'omega_max'", "'25'"]),
+    (mapping(omega_min=-1.0), ["'omega_min'", "-1.0"]),
+    (mapping(omega_min=math.inf), ["'omega_min'", "inf"]),
+    (mapping(omega_min=50.0), ["'omega_min' 50.0", "'rotor_speed_max' 50.0"]),
+    (mapping(motor_time_constant_s=-0.01), ["'motor_time_constant_s'", "-0.01"]),
+    (mapping(motor_time_constant_s=math.nan), ["'motor_time_constant_s'", "nan"]),
+    (mapping(omega_max=60.0), ["'rotor_speed_max' 50.0", "'omega_max' 60.0"]),
+])  # fmt: skip
+def test_bad_rotor_limits_are_refused_naming_the_value(data, fragments):
+    text = _refused(data, *fragments)
+    assert "\n" not in text
+
+
+def test_missing_link_scale_without_omega_max_names_it():
+    data = mapping()
+    del data["rotor_speed_max"]
+    _refused(data, "missing", "'rotor_speed_max'")

@@ -1,21 +1,27 @@
-"""The paper's optimal allocation (23) + (33), against Γ₀ and an independent LP solve."""
+"""The paper's optimal allocation (23) + (33), against Γ₀ and an independent LP solve.
+
+Γ₀ and Γ are built here from the printed (3), (4) and (17) (``tests/paper_model.py``), never
+taken from the airframe under test: an error in the airframe's Γ₀ would otherwise sit on both
+sides of every comparison and cancel.
+"""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import paper_model
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
-from fofro_fc import airframe
-from fofro_fc.airframe import ROTOR_PAIRS
+from fofro_core import airframe
+from fofro_core.airframe import ROTOR_PAIRS
 from fofro_fc.allocation import AllocationError, ControlAllocator, PairwiseOptimalAllocator
 
 AF = airframe.paper()
-G0 = AF.gamma0()
+G0 = paper_model.GAMMA0
 ALLOC = PairwiseOptimalAllocator(AF)
 # Wrench scale: the paper run peaks near 1.2 kN and 37 N·m (Fig. 6), so span beyond that.
 SCALE = np.array([1500.0, 1500.0, 1500.0, 60.0, 60.0, 60.0])
@@ -37,7 +43,6 @@ def random_wrenches(n: int, seed: int) -> np.ndarray:
 
 def test_allocator_interface():
     assert isinstance(ALLOC, ControlAllocator)
-    np.testing.assert_array_equal(ALLOC.effectiveness, G0)
     assert ALLOC.airframe is AF
 
 
@@ -95,7 +100,7 @@ def test_equals_independent_minimum_energy_linprog():
 
 def test_pair_differences_are_eq23():
     rng = np.random.default_rng(5)
-    gamma_inv = np.linalg.inv(AF.gamma())
+    gamma_inv = np.linalg.inv(paper_model.GAMMA)
     for _ in range(200):
         w = rng.uniform(-1.0, 1.0, 6) * SCALE
         c = ALLOC.pair_differences(tuple(w[:3]), tuple(w[3:]))

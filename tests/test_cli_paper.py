@@ -1,15 +1,21 @@
-"""`fofro paper` and `fofro bench` through the real console entry point (subprocess)."""
+"""`fofro paper` and `fofro bench` through the real console entry point (subprocess).
+
+What the command writes is checked against the same flight run in process (``section_vi`` in
+conftest.py, whose numbers test_paper_scenario.py checks against the paper): the CSV to its 9
+significant digits, summary.json exactly.
+"""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
+
+from fofro.inprocess import run_paper_scenario
+from fofro.paper_report import summary as paper_summary
 
 ISSUE_COLUMNS = [
     "t", "X", "Y", "Z", "Xd", "Yd", "Zd", "q0", "q1", "q2", "q3", "q0d", "q1d", "q2d", "q3d",
@@ -19,14 +25,8 @@ FIGURES = ("fig5_tracking_errors.png", "fig6_control.png", "fig7_rotor_speeds.pn
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def fofro(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    exe = shutil.which("fofro")
-    assert exe is not None, "the `fofro` console script is not on PATH (pip install -e .)"
-    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=timeout, check=False)
-
-
 @pytest.fixture(scope="module")
-def paper_out(tmp_path_factory):
+def paper_out(tmp_path_factory, fofro):
     out = tmp_path_factory.mktemp("paper") / "out"  # not there yet: the command creates it
     proc = fofro("paper", "--out", str(out), "--duration", "12", "--quiet")
     assert proc.returncode == 0, proc.stderr
@@ -65,13 +65,11 @@ def test_csv_rotor_speeds_and_quaternions(table):
         np.testing.assert_allclose(np.linalg.norm(data[:, first : first + 4], axis=1), 1.0, atol=1e-8)
 
 
-def test_csv_tracking_is_bounded(table):
+def test_csv_is_the_in_process_run(table, section_vi):
+    """Every number of the 12-s run, printed with %.9g: within half a unit of the 9th digit."""
     _, data = table
-    t = data[:, 0]
-    err = np.linalg.norm(data[:, 1:4] - data[:, 4:7], axis=1)
-    # Measured: max 3.3e-4 m, 5.9e-6 m after 6 s (the CSV resolves ~1e-7 m at X ≈ 60 m).
-    assert err.max() < 2e-3
-    assert err[t >= 6.0].max() < 3e-5
+    run, _ = section_vi
+    np.testing.assert_allclose(data, run.table, rtol=5e-9, atol=1e-300)
 
 
 def test_four_figures_are_non_empty_pngs(paper_out):
@@ -82,7 +80,7 @@ def test_four_figures_are_non_empty_pngs(paper_out):
         assert len(data) > 20_000, (name, len(data))  # a drawn figure, not a blank canvas
 
 
-def test_summary_has_the_documented_keys_and_agrees_with_the_csv(paper_out, table):
+def test_summary_has_the_documented_keys_and_is_the_in_process_runs(paper_out, table, section_vi):
     out, _ = paper_out
     summary = json.loads((out / "summary.json").read_text())
     for group in ("position_error_m", "attitude_error_rad"):
@@ -95,25 +93,15 @@ def test_summary_has_the_documented_keys_and_agrees_with_the_csv(paper_out, tabl
     assert summary["rotor_speed_min"] >= 0.0
     assert summary["max_nose_elevation_deg"] > 85.0
 
+    run, _ = section_vi
+    assert summary == paper_summary(run)  # JSON floats round-trip: the same numbers, exactly
     _, data = table
-    t = data[:, 0]
-    err = np.linalg.norm(data[:, 1:4] - data[:, 4:7], axis=1)
-    pos = summary["position_error_m"]
-    # The CSV has 9 significant digits; at |X| ≈ 60 m that is ~1e-7 m.
-    assert pos["max"] == pytest.approx(err.max(), abs=5e-7)
-    assert pos["rms"] == pytest.approx(math.sqrt(np.mean(err**2)), abs=5e-7)
-    assert pos["max_after_10s"] == pytest.approx(err[t >= 10.0].max(), abs=5e-7)
-    assert pos["max_after_10s"] < 1.5e-5  # measured 3.0e-6 m
-    assert summary["attitude_error_rad"]["max"] < 5e-5  # measured 8.7e-6 rad
     omega = data[:, ISSUE_COLUMNS.index("Omega1") :]
     for i in range(12):
         assert summary["rotor_speed_peak"][f"Omega{i + 1}"] == pytest.approx(omega[:, i].max(), rel=1e-8)
-    for name in ("Fx", "Fy", "Fz"):
-        col = data[:, ISSUE_COLUMNS.index(name)]
-        assert summary["force_peak_n"][name] == pytest.approx(np.abs(col).max(), rel=1e-8)
 
 
-def test_short_run_works_and_reports_the_90_degree_pitch(tmp_path):
+def test_short_run_works_and_reports_the_90_degree_pitch(tmp_path, fofro):
     """5 s is the pitch phase only: nothing after 10 s to summarise, which must not crash."""
     proc = fofro("paper", "--out", str(tmp_path), "--duration", "5", "--quiet")
     assert proc.returncode == 0, proc.stderr
@@ -121,11 +109,11 @@ def test_short_run_works_and_reports_the_90_degree_pitch(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["max_nose_elevation_deg"] > 85.0
     assert summary["position_error_m"]["max_after_10s"] is None
-    assert summary["position_error_m"]["max"] < 2e-4
+    assert summary == paper_summary(run_paper_scenario(duration_s=5.0))
 
 
 @pytest.mark.parametrize("value", ["-1", "0", "nan", "inf", "abc"])
-def test_bad_duration_is_a_one_line_error_exit_2(tmp_path, value):
+def test_bad_duration_is_a_one_line_error_exit_2(tmp_path, value, fofro):
     out = tmp_path / "never"
     proc = fofro("paper", "--out", str(out), f"--duration={value}")
     assert proc.returncode == 2
@@ -137,7 +125,7 @@ def test_bad_duration_is_a_one_line_error_exit_2(tmp_path, value):
     assert not out.exists()  # nothing written
 
 
-def test_bench_prints_a_real_time_factor():
+def test_bench_prints_a_real_time_factor(fofro):
     proc = fofro("bench", "--repeats", "1", "--rows", "in-process")
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stdout.splitlines() if "in process" in line]

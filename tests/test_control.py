@@ -1,4 +1,7 @@
-"""STSMC attitude (45)/(47) and position (56)/(58) laws, gains and conditions (51)/(61)."""
+"""STSMC attitude (45)/(47) and position (56)/(58) laws, gains and conditions (51)/(61).
+
+The laws' closed loop (Section VI, the sliding variables' band and the reduced-order error
+dynamics (62)) is checked in test_paper_scenario.py."""
 
 from __future__ import annotations
 
@@ -6,9 +9,12 @@ import math
 import warnings
 
 import numpy as np
+import paper_model
 import pytest
 
-from fofro_fc import airframe
+from fofro.inprocess import run_paper_scenario
+from fofro_core import airframe
+from fofro_core.constants import DT_S
 from fofro_fc.control import (
     AttitudeController,
     GainConditionWarning,
@@ -22,23 +28,10 @@ from fofro_fc.control import (
     paper_position_gains,
     position_disturbance_bound,
 )
-from fofro_fc.quaternion import conjugate, multiply
 from fofro_fc.reference import Reference
-from sim_bridge.inprocess import run_paper_scenario
 
 AF = airframe.paper()
-DT = 0.001
-
-
-def cross_matrix(a) -> np.ndarray:
-    """Eq. (2)."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-
-
-def dcm(q) -> np.ndarray:
-    """Eq. (1)."""
-    v = np.array(q[1:])
-    return (q[0] ** 2 - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * q[0] * cross_matrix(v)
+DT = DT_S
 
 
 def unit(rng, n=4) -> np.ndarray:
@@ -53,35 +46,20 @@ def random_reference(rng) -> Reference:
     )  # fmt: skip
 
 
-def attitude_law(q, omega, ref, gains, integral, j):
-    """(36), (39), (45), (47) in matrix form, straight from the paper."""
-    q_e = np.array(multiply(conjugate(ref.q_d), tuple(q)))
-    if q_e[0] < 0.0:  # hemisphere q0e ≥ 0 (ERRATA 15)
-        q_e = -q_e
-    r_e = dcm(q_e)
-    w_d, dw_d = np.array(ref.omega_d_radps), np.array(ref.omega_dot_d_radps2)
-    w = np.array(omega)
-    w_e = w - r_e.T @ w_d
-    c = np.array(gains.sliding)
-    s = w_e + c * q_e[1:]
-    k1, k2 = np.diag(gains.k1), np.diag(gains.k2)
-    m_n = -k1 @ s / math.sqrt(np.linalg.norm(s)) - k2 @ np.array(integral)
-    bracket = (
-        (r_e @ cross_matrix(w_e)).T @ w_d + r_e.T @ dw_d
-        - 0.5 * c * ((q_e[0] * np.eye(3) + cross_matrix(q_e[1:])) @ w_e) + m_n
+def attitude_law(q, omega, ref, gains, integral):
+    """(36), (39), (45), (47) in matrix form, straight from the paper (tests/paper_model.py)."""
+    return paper_model.attitude_law(
+        q, omega, ref.q_d, ref.omega_d_radps, ref.omega_dot_d_radps2, integral,
+        np.array(gains.sliding), np.array(gains.k1), np.array(gains.k2), np.array(AF.inertia_kgm2),
     )  # fmt: skip
-    return cross_matrix(w) @ j @ w + j @ bracket, s
 
 
-def position_law(p, v, q, ref, gains, integral, m, g):
-    """(56), (58): F_a = ᴮCᴳ[−W + m(P̈_d − C Ṗ_e + F_a,N)], W = (0, 0, −mg)."""
-    p_e = np.array(p) - np.array(ref.pos_enu_m)
-    v_e = np.array(v) - np.array(ref.vel_enu_mps)
-    c = np.diag(gains.sliding)
-    s = v_e + c @ p_e
-    f_n = -np.diag(gains.k1) @ s / math.sqrt(np.linalg.norm(s)) - np.diag(gains.k2) @ np.array(integral)
-    w = np.array([0.0, 0.0, -m * g])
-    return dcm(q).T @ (-w + m * (np.array(ref.acc_enu_mps2) - c @ v_e + f_n)), s
+def position_law(p, v, q, ref, gains, integral):
+    """(56), (58) in matrix form (tests/paper_model.py)."""
+    return paper_model.position_law(
+        p, v, q, np.array(ref.pos_enu_m), np.array(ref.vel_enu_mps), np.array(ref.acc_enu_mps2), integral,
+        np.array(gains.sliding), np.array(gains.k1), np.array(gains.k2), AF.mass_kg, AF.gravity_mps2,
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------- the laws themselves
@@ -91,15 +69,16 @@ def test_attitude_law_matches_matrix_form_over_consecutive_steps():
     rng = np.random.default_rng(21)
     gains = StsmcGains((7.0, 5.0, 3.0), (17.73, 12.0, 25.49), (70.0, 40.0, 150.0), "att")
     ctl = AttitudeController(AF, gains, DT)
-    j = np.array(AF.inertia_kgm2)
     integral = np.zeros(3)
     for _ in range(50):
         q, omega, ref = unit(rng), rng.uniform(-3, 3, 3), random_reference(rng)
-        expected, s = attitude_law(q, omega, ref, gains, integral, j)
+        expected, s = attitude_law(q, omega, ref, gains, integral)
         got = ctl.update(tuple(q), tuple(omega), ref)
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-10)
         np.testing.assert_allclose(ctl.sliding, s, atol=1e-12)
+        np.testing.assert_allclose(ctl.integral, integral, atol=1e-15)  # update leaves it
         # ∫sgn(S) advances by forward Euler after the control is computed (ZOH, ERRATA 16).
+        ctl.integrate()
         integral = integral + np.sign(s) * DT
         np.testing.assert_allclose(ctl.integral, integral, atol=1e-15)
     ctl.reset()
@@ -113,10 +92,11 @@ def test_position_law_matches_matrix_form_over_consecutive_steps():
     integral = np.zeros(3)
     for _ in range(50):
         p, v, q, ref = rng.uniform(-10, 10, 3), rng.uniform(-3, 3, 3), unit(rng), random_reference(rng)
-        expected, s = position_law(p, v, q, ref, gains, integral, AF.mass_kg, AF.gravity_mps2)
+        expected, s = position_law(p, v, q, ref, gains, integral)
         got = ctl.update(tuple(p), tuple(v), tuple(q), ref)
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(ctl.sliding, s, atol=1e-12)
+        ctl.integrate()
         integral = integral + np.sign(s) * DT
         np.testing.assert_allclose(ctl.integral, integral, atol=1e-15)
 
@@ -128,15 +108,65 @@ def test_on_reference_at_rest_gives_hover_and_zero_torque():
     ctl = PoseController(AF, paper_attitude_gains(), paper_position_gains(), DT)
     out = ctl.update([1.0, 2.0, 20.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0], ref)
     mg = AF.mass_kg * AF.gravity_mps2
-    np.testing.assert_allclose(dcm(q) @ np.array(out.force_flu_n), (0.0, 0.0, mg), atol=1e-12)
+    np.testing.assert_allclose(paper_model.dcm(q) @ np.array(out.force_flu_n), (0.0, 0.0, mg), atol=1e-12)
     np.testing.assert_allclose(out.torque_flu_nm, (0.0, 0.0, 0.0), atol=1e-12)
     assert ctl.attitude.sliding == pytest.approx((0.0, 0.0, 0.0), abs=1e-15)
     assert ctl.position.sliding == (0.0, 0.0, 0.0)
     # sgn(0) = 0: the integrals do not move on an exact zero.
     assert ctl.position.integral == [0.0, 0.0, 0.0]
-    # The allocator's rotor speeds reproduce the wrench.
-    w = AF.gamma0() @ np.array(out.rotor_speeds) ** 2
+    # The allocator's rotor speeds reproduce the wrench (Γ₀ from (3)-(4), independently).
+    w = paper_model.GAMMA0 @ np.array(out.rotor_speeds) ** 2
     np.testing.assert_allclose(w, (*out.force_flu_n, *out.torque_flu_nm), atol=1e-12)
+
+
+def test_limited_airframe_never_commands_above_its_limit_and_reports_the_wrench_it_makes():
+    rng = np.random.default_rng(31)
+    af = airframe.realistic()
+    ctl = PoseController(af, paper_attitude_gains(), paper_position_gains(), DT)
+    saturated = 0
+    for _ in range(200):
+        state = [*rng.uniform(-5, 5, 3), *rng.uniform(-3, 3, 3), *unit(rng), *rng.uniform(-2, 2, 3)]
+        out = ctl.update(state, random_reference(rng))
+        speeds = np.array(out.rotor_speeds)
+        assert speeds.max() <= af.omega_max and speeds.min() >= af.omega_min
+        made = af.gamma0() @ speeds**2
+        allocated = (*out.allocated_force_flu_n, *out.allocated_torque_flu_nm)
+        np.testing.assert_allclose(made, allocated, atol=1e-9)
+        if not out.saturated:
+            assert allocated == (*out.force_flu_n, *out.torque_flu_nm)
+        saturated += out.saturated
+    assert 20 < saturated < 200  # both cases were exercised
+
+
+@pytest.mark.parametrize("anti_windup", [True, False])
+def test_anti_windup_holds_exactly_the_axes_whose_increment_points_out_of_reach(anti_windup):
+    """Conditional integration, checked against its definition with numpy: an axis keeps its
+    ∫sgn(S) when its increment δW would move the wrench further along the unallocated
+    ΔW = commanded − allocated (δW · ΔW > 0), every other axis takes its Euler step."""
+    rng = np.random.default_rng(32)
+    af = airframe.realistic()
+    att, pos = paper_attitude_gains(), paper_position_gains()
+    ctl = PoseController(af, att, pos, DT, anti_windup=anti_windup)
+    j = np.array(af.inertia_kgm2)
+    held = 0
+    for _ in range(300):
+        state = [*rng.uniform(-5, 5, 3), *rng.uniform(-3, 3, 3), *unit(rng), *rng.uniform(-2, 2, 3)]
+        i_pos, i_att = np.array(ctl.position.integral), np.array(ctl.attitude.integral)
+        out = ctl.update(state, random_reference(rng))
+        s_pos, s_att = np.sign(ctl.position.sliding), np.sign(ctl.attitude.sliding)
+        d_force = np.array(out.force_flu_n) - np.array(out.allocated_force_flu_n)
+        d_torque = np.array(out.torque_flu_nm) - np.array(out.allocated_torque_flu_nm)
+        r = paper_model.dcm(state[6:10])
+        for i in range(3):
+            # δF = ᴮCᴳ (−m k2' sgn(S'_i) dt e_i) of (58); δM = J (−k2 sgn(S_i) dt e_i) of (47).
+            d_f = r.T @ (-af.mass_kg * pos.k2[i] * s_pos[i] * DT * np.eye(3)[i])
+            d_m = j @ (-att.k2[i] * s_att[i] * DT * np.eye(3)[i])
+            hold_pos = anti_windup and out.saturated and d_f @ d_force > 0.0
+            hold_att = anti_windup and out.saturated and d_m @ d_torque > 0.0
+            assert ctl.position.integral[i] == (i_pos[i] if hold_pos else i_pos[i] + s_pos[i] * DT)
+            assert ctl.attitude.integral[i] == (i_att[i] if hold_att else i_att[i] + s_att[i] * DT)
+            held += hold_pos + hold_att
+    assert (held > 50) if anti_windup else held == 0
 
 
 def test_attitude_error_sign_picks_the_short_way():
@@ -254,37 +284,24 @@ def test_disturbance_bounds_of_eq76_and_the_check_the_fc_runs_when_gains_are_set
         assert len(weak.check_conditions(rho_p, "61")) == 1
 
 
-# ---------------------------------------------------------------- closed loop: S and S'
+def test_realistic_paper_mission_meets_the_anti_windup_target_and_winds_up_less():
+    """Issue 10's target, on fofro-realistic (the climb at t = 0 and the jump at t = 5 s
+    saturate): back within 1e-2 m and 1e-2 rad by t = 10 s; the position integral term
+    k2'·∫sgn(S') peaks lower with the anti-windup than without (34 vs 74 m/s² in the figure of
+    docs/actuators-and-faults.md)."""
+    from fofro.actuator_figures import errors
 
-
-@pytest.fixture(scope="module")
-def paper_run():
-    return run_paper_scenario(duration_s=12.0, record_every=1)
-
-
-def test_sliding_variables_reach_and_stay_in_a_small_band(paper_run):
-    """Measured (12 s, 1 ms rows): |S| ≤ 2.7e-4 after t = 0.01 s; |S'| ≤ 2.3e-4 after
-    t = 0.02 s except within 0.1 s of the t = 5 s command jump, where it peaks at 1.4e-2.
-    Bands below are ~4× the measured values."""
-    t = paper_run.column("t")
-    s, sp = np.abs(paper_run.sliding[:, :3]), np.abs(paper_run.sliding[:, 3:])
-    # Reaching: both start non-zero (the prefilter starts moving towards Z = 20 m at once).
-    assert sp[: round(0.005 / DT)].max() > 1e-3
-    settled = t >= 0.05
-    assert s[settled].max() < 1e-3
-    away_from_jump = settled & ~((t >= 5.0) & (t < 5.2))
-    assert sp[away_from_jump].max() < 1e-3
-    # The jump at 5 s is absorbed within 0.2 s, and S' stays in the band to the end.
-    assert sp[(t >= 5.0) & (t < 5.2)].max() < 0.05
-    assert sp[t >= 5.2].max() < 1e-3
-    # Late in the run, with the sinusoidal disturbance and drag acting throughout.
-    late = t >= 10.0
-    assert s[late].max() < 1e-3 and sp[late].max() < 1e-3
-    assert np.all(np.isfinite(paper_run.sliding))
-
-
-def test_reduced_order_dynamics_errors_shrink(paper_run):
-    """On the sliding surface P_e obeys Ṗ_e = −C P_e (62): the error stays tiny after 6 s."""
-    t = paper_run.column("t")
-    pe = paper_run.table[:, 1:4] - paper_run.table[:, 4:7]
-    assert np.abs(pe[t >= 6.0]).max() < 1e-4  # measured 5.9e-6 m
+    af = airframe.realistic()
+    k2 = np.array(paper_position_gains().k2)
+    peaks = {}
+    for anti_windup in (True, False):
+        run = run_paper_scenario(
+            duration_s=12.0, controller_airframe=af, plant_airframe=af, anti_windup=anti_windup
+        )
+        assert run.saturated.any()
+        assert run.table[:, -12:].max() <= af.omega_max
+        t, pos, att = errors(run)
+        late = t >= 10.0
+        assert pos[late].max() < 1e-2 and att[late].max() < 1e-2
+        peaks[anti_windup] = np.abs(run.integrals[:, 3:] * k2).max()
+    assert peaks[True] < 0.6 * peaks[False]

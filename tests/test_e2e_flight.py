@@ -8,10 +8,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc import frames
-from fofro_fc.modes import FlightMode
+from fofro_core import frames
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import angle_between, euler123_to_quat
 from fofro_fc.params import SPECS
-from fofro_fc.quaternion import angle_between, euler123_to_quat
 from ground.client import GroundClient
 from ground.errors import CommandRefused, GroundError
 from ground.targets import AttitudeTarget

@@ -10,12 +10,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fofro_fc.commander import Commander, LandedState, Outcome
-from fofro_fc.modes import FlightMode
+from fofro_core.constants import DT_S
+from fofro_core.frames import level_attitude_with_yaw
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import angle_between, axis_angle, multiply, rotate
+from fofro_fc.commander import LANDED_DWELL_S, Commander, LandedState, Outcome
 from fofro_fc.params import Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
-from fofro_fc.quaternion import angle_between, axis_angle, multiply, rotate
-from fofro_fc.setpoints import AttitudeTarget, PositionTarget, level_attitude_with_yaw
+from fofro_fc.setpoints import AttitudeSetpoint, PositionSetpoint
 
 DT = 0.01  # the reference filters are exact ZOH at any step; coarse keeps the tests fast
 
@@ -52,7 +54,7 @@ class Rig:
 
 
 def pos_target(p):
-    return PositionTarget(p, None, None, None)
+    return PositionSetpoint(p, None, None, None)
 
 
 # -- modes: PX4 custom-mode encoding ------------------------------------------------------------
@@ -80,7 +82,7 @@ def test_custom_mode_round_trip_ignores_low_bytes(mode, low):
     assert FlightMode.from_custom_mode(mode.custom_mode | low) is mode
 
 
-@pytest.mark.parametrize("main,sub", [(0, 0), (1, 0), (4, 0), (4, 4), (4, 9), (5, 3), (7, 0), (255, 255)])
+@pytest.mark.parametrize("main,sub", [(0, 0), (1, 0), (4, 0), (4, 7), (4, 9), (5, 3), (7, 0), (255, 255)])
 def test_unknown_main_sub_refused_naming_numbers(main, sub):
     with pytest.raises(ValueError, match=f"main mode {main}, sub mode {sub}"):
         FlightMode.from_main_sub(main, sub)
@@ -120,10 +122,24 @@ def test_arm_refused_with_non_finite_state():
 
 def test_arm_refused_with_failsafe_pending():
     r = Rig()
-    r.c.failsafe = "simulator link lost"
+    r.c.on_sim_link_lost()
+    assert r.texts == [(2, "simulator link lost")]  # MAV_SEVERITY_CRITICAL
     outcome, text = r.c.arm(0.0, state())
     assert outcome is Outcome.DENIED and "failsafe pending: simulator link lost" in text
     assert not r.c.armed
+    r.c.on_sim_link_restored()
+    assert r.c.failsafe is None and r.texts[-1] == (5, "simulator link restored")  # NOTICE
+    assert r.c.arm(0.0, state())[0] is Outcome.ACCEPTED
+
+
+def test_sim_link_loss_disarms_an_armed_vehicle_even_in_the_air():
+    r = Rig()
+    r.c.arm(0.0, state())
+    r.fly(0.5, 0.0, state())
+    r.c.landed_state = LandedState.IN_AIR
+    r.c.on_sim_link_lost()
+    assert not r.c.armed and r.c.failsafe == "simulator link lost"
+    assert r.texts[-1] == (4, "simulator link lost: outputs zero, disarmed")  # WARNING
 
 
 @pytest.mark.parametrize(
@@ -141,10 +157,10 @@ def test_arm_refused_when_tilted_beyond_45_deg(tilt_deg, ok):
 def test_tilted_arm_accepted_with_matching_attitude_target_only():
     tilted = axis_angle((1.0, 0.0, 0.0), math.radians(90.0))
     r = Rig(state(q=tilted))
-    far = AttitudeTarget(multiply(tilted, axis_angle((0.0, 1.0, 0.0), math.radians(15.0))), None)
+    far = AttitudeSetpoint(multiply(tilted, axis_angle((0.0, 1.0, 0.0), math.radians(15.0))), None)
     r.c.on_attitude_target(far, 0.0, 0.0)
     assert r.c.arm(0.0, state(q=tilted))[0] is Outcome.DENIED
-    near = AttitudeTarget(multiply(tilted, axis_angle((0.0, 1.0, 0.0), math.radians(5.0))), None)
+    near = AttitudeSetpoint(multiply(tilted, axis_angle((0.0, 1.0, 0.0), math.radians(5.0))), None)
     r.c.on_attitude_target(near, 0.0, 0.0)
     assert r.c.arm(0.0, state(q=tilted))[0] is Outcome.ACCEPTED
 
@@ -217,7 +233,7 @@ def test_set_mode_armed_without_state_is_temporarily_rejected():
 
 def test_offboard_arm_needs_a_target_and_tracks_it():
     r = Rig()
-    target = PositionTarget((1.0, 2.0, 3.0), None, None, level_attitude_with_yaw(0.5))
+    target = PositionSetpoint((1.0, 2.0, 3.0), None, None, level_attitude_with_yaw(0.5))
     r.c.on_position_target(target, 0.0, 0.0)
     assert r.c.set_mode(FlightMode.OFFBOARD, 0.0, 0.0, state())[0] is Outcome.ACCEPTED
     assert r.c.arm(0.0, state())[0] is Outcome.ACCEPTED
@@ -237,14 +253,14 @@ def test_newer_of_position_yaw_and_attitude_target_wins():
     r.c.set_mode(FlightMode.OFFBOARD, 0.0, 0.0, state())
     r.c.arm(0.0, state())
     q_att = axis_angle((1.0, 0.0, 0.0), 1.0)
-    r.c.on_attitude_target(AttitudeTarget(q_att, None), 0.0, 0.0)
+    r.c.on_attitude_target(AttitudeSetpoint(q_att, None), 0.0, 0.0)
     assert angle_between(r.ref._q_target, q_att) < 1e-12
     # A position target without yaw keeps the attitude target ...
     r.c.on_position_target(pos_target((0.0, 0.0, 2.0)), 0.0, 0.0)
     assert angle_between(r.ref._q_target, q_att) < 1e-12
     # ... one with yaw is newer and replaces it.
     q_yaw = level_attitude_with_yaw(-1.0)
-    r.c.on_position_target(PositionTarget((0.0, 0.0, 2.0), None, None, q_yaw), 0.0, 0.0)
+    r.c.on_position_target(PositionSetpoint((0.0, 0.0, 2.0), None, None, q_yaw), 0.0, 0.0)
     assert angle_between(r.ref._q_target, q_yaw) < 1e-12
 
 
@@ -268,7 +284,7 @@ def test_offboard_loss_needs_timeout_in_both_clocks(vehicle_rate, wall_rate):
     # Both clocks run at their own rate from t = 0, the time of the last target.
     slow = min(vehicle_rate, wall_rate)
     for k in range(1, 2000):
-        t = k * 0.001
+        t = k * DT_S
         now, wall = t * vehicle_rate, t * wall_rate
         r.c.update(now, wall, s)
         if t * slow <= timeout:
@@ -380,6 +396,7 @@ def test_land_descends_and_disarms_once_stopped():
     assert not r.c.armed and r.c.mode is FlightMode.HOLD
     assert r.c.landed_state is LandedState.ON_GROUND
     assert r.said("landed, disarmed")
+    assert r.c.rest_height_m == 0.0  # the landing told it the ground (arming does not)
 
 
 def test_land_does_not_disarm_while_still_descending():
@@ -452,3 +469,28 @@ def test_notify_texts_for_events():
     r.c.disarm(False)
     assert r.said("disarmed")
     assert all(isinstance(sev, int) and 0 <= sev <= 7 for sev, _ in r.texts)
+
+
+# -- what the FC knows of the ground (issue 12) ------------------------------------------------
+
+
+def test_the_ground_is_where_the_vehicle_rested_disarmed_for_the_dwell_time():
+    r = Rig()
+    resting = state((0.0, 0.0, 0.2))
+    for k in range(round(LANDED_DWELL_S / DT)):  # not yet: still for less than the dwell time
+        r.c.update(k * DT, k * DT, resting)
+        assert r.c.rest_height_m is None
+    r.c.update(LANDED_DWELL_S + DT, LANDED_DWELL_S + DT, resting)
+    assert r.c.rest_height_m == 0.2
+
+
+def test_a_falling_vehicle_learns_no_ground():
+    """Without a ground (fofro sim --scenario paper) a disarmed vehicle falls and never rests."""
+    r = Rig()
+    now, z, vz = 0.0, 0.0, 0.0
+    for _ in range(round(5.0 / DT)):
+        r.c.update(now, now, state((0.0, 0.0, z), vel=(0.0, 0.0, vz)))
+        vz -= 9.807 * DT
+        z += vz * DT
+        now += DT
+    assert r.c.rest_height_m is None

@@ -13,8 +13,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from fofro_fc import airframe, frames
-from fofro_fc.modes import FlightMode
+from fofro_core import airframe, frames
+from fofro_core.constants import DT_S
+from fofro_core.modes import FlightMode
 from fofro_fc.onboard import Onboard, OnboardConfig
 from fofro_fc.params import Parameters
 
@@ -116,7 +117,8 @@ class Bench:
         """One poll that finds the datagram(s) just sent."""
         self.fc.poll(timeout)
 
-    def odometry(self, state=None, time_us=None):
+    def odometry(self, state=None, time_us=None, session=0):
+        """ODOMETRY of ``state`` at ``time_us`` (default: the bench's clock) in ``session``."""
         f = frames.state_to_odometry(state or self.state)
         return M.MAVLink_odometry_message(
             self.time_us if time_us is None else time_us,
@@ -134,15 +136,16 @@ class Bench:
             f["yawspeed"],
             [math.nan] * 21,
             [math.nan] * 21,
+            session,
         )
 
-    def step(self, n=1, state=None):
+    def step(self, n=1, state=None, session=0):
         """n lockstep cycles: ODOMETRY(t) → one poll → HIL_ACTUATOR_CONTROLS(t). Returns the last."""
         reply = None
         for k in range(n):
             if k % 50 == 49:
                 self.gcs.read()  # keep the loopback socket buffer from overflowing
-            self.sim.sendto(self.odometry(state).pack(self.sim_mav), self.fc.sim.address)
+            self.sim.sendto(self.odometry(state, session=session).pack(self.sim_mav), self.fc.sim.address)
             deadline = time.monotonic() + 1.0
             reply = None
             while reply is None and time.monotonic() < deadline:
@@ -150,7 +153,7 @@ class Bench:
                 reply = self._sim_reply()
             assert reply is not None, "no HIL_ACTUATOR_CONTROLS"
             self.time_us += 1000
-            self.wall += 0.001
+            self.wall += DT_S
         return reply
 
     def _sim_reply(self):
@@ -442,7 +445,7 @@ def test_older_state_ignored(flying):
     steps = flying.fc.steps
     flying.sim.sendto(flying.odometry(time_us=0).pack(flying.sim_mav), flying.fc.sim.address)
     flying.fc.poll(0.2)
-    assert flying.fc.steps == steps and flying.fc.counters["ignored"] >= 1
+    assert flying.fc.steps == steps and flying.fc.counters["late_states"] == 1
 
 
 def test_telemetry_goes_to_the_configured_output_in_vehicle_time(flying):
@@ -549,3 +552,76 @@ def test_simulator_link_loss_zeroes_the_outputs_reports_it_and_recovers(flying):
     assert all(c == 0.0 for c in reply.controls) and reply.mode == 0
     assert flying.fc.commander.failsafe is None
     assert any("simulator link restored" in t for t in flying.gcs.texts())
+
+
+def test_a_state_far_ahead_is_refused_and_never_moves_the_clock(flying):
+    """Issue 7: one state 1000 s ahead moved vehicle time to 1008 s and the FC then ignored
+    every genuine state. Now it is refused, counted and reported, and the next genuine state
+    steps as if it never came."""
+    flying.gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    before_us, steps = flying.fc.state_time_us, flying.fc.steps
+    jump = flying.odometry(time_us=before_us + 1_000_000_000).pack(flying.sim_mav)
+    flying.sim.sendto(jump, flying.fc.sim.address)
+    flying.fc.poll(0.2)
+    assert flying._sim_reply() is None  # not answered: answering would tell the sim it stepped
+    assert flying.fc.state_time_us == before_us and flying.fc.steps == steps
+    c = flying.fc.counters
+    assert (c["time_jumps"], c["refused_states"]) == (1, 1)
+    assert any("1000.0" in t and "ahead" in t for t in flying.gcs.texts())
+    reply = flying.step()
+    assert reply.time_usec == before_us + 1000 and flying.fc.commander.armed
+    # One second ahead is still a step (a paced sim skips the states the FC missed).
+    flying.time_us += 999_000
+    assert flying.step().time_usec == before_us + 1_001_000 and c["time_jumps"] == 1
+
+
+GCS_HEARTBEAT = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+
+
+def _statustexts_with(bench, needle):
+    return [t for t in bench.gcs.texts() if needle in t]
+
+
+def test_a_new_session_number_is_a_new_vehicle_at_the_new_state(flying):
+    """A restarted simulator names a new session: the FC resets to a disarmed vehicle at the
+    new state, says so, and flies the new session's steps at once; it can be armed again."""
+    g = flying.gcs
+    g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    flying.step(1500, session=17)  # telemetry streams are well past t = 0 now
+    g.send(GCS_HEARTBEAT)  # heard lately: a live peer that gets the broadcasts
+    g.read()
+    g.inbox.clear()
+    sessions = flying.fc.counters["sim_sessions"]
+    flying.time_us = 0
+    moved = list(REST)
+    moved[0] = 3.0  # the new sim's vehicle stands elsewhere
+    reply = flying.step(state=moved, session=99)
+    assert reply.time_usec == 0 and reply.mode == 0  # stepped, disarmed, outputs zero
+    assert flying.fc.state_time_us == 0 and flying.fc.state[0] == 3.0
+    assert not flying.fc.commander.armed and flying.fc.commander.mode == FlightMode.HOLD
+    assert flying.fc.counters["sim_sessions"] == sessions + 1
+    assert _statustexts_with(flying, "new simulator session (session number 17 became 99)")
+    flying.step(25, state=moved, session=99)
+    positions = g.take("LOCAL_POSITION_NED")
+    assert positions and positions[0].time_boot_ms <= 1 and positions[-1].y == pytest.approx(3.0)
+    [ack] = g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize("lead_us", [-5_000_000, +5_000_000], ids=["back", "ahead"])
+def test_time_back_or_ahead_after_the_link_was_lost_is_a_new_session(flying, lead_us):
+    """A restarted sim that drew the same session number (or sends none) is told by its time:
+    back (or far ahead) after the link was lost. Without the loss the same state is late (or
+    refused), never a new session."""
+    flying.step(6000)
+    resume = flying.fc.state_time_us + lead_us
+    flying.sim.sendto(flying.odometry(time_us=resume).pack(flying.sim_mav), flying.fc.sim.address)
+    flying.fc.poll(0.2)
+    assert flying.fc.counters["sim_sessions"] == 0
+    flying.wall += flying.params["COM_SIM_LOSS_T"] + 0.01
+    flying.fc.poll(0.0)  # the link is lost
+    flying.gcs.send(GCS_HEARTBEAT)
+    flying.time_us = resume
+    assert flying.step().time_usec == resume
+    assert flying.fc.counters["sim_sessions"] == 1 and flying.fc.commander.failsafe is None
+    assert _statustexts_with(flying, "after the link was lost")

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fofro_fc.params import SPECS, ParamError, Parameters
+from fofro_fc.params import SPECS, ParameterError, Parameters
 
 
 def test_every_default_is_within_its_range_and_valid():
@@ -31,9 +31,9 @@ def test_table_holds_the_defaults_in_spec_order_with_indices():
         assert p[spec.name] == spec.default
         assert p.index(spec.name) == i
         assert p.name_at(i) == spec.name
-    with pytest.raises(ParamError, match="index 999"):
+    with pytest.raises(ParameterError, match="index 999"):
         p.name_at(999)
-    with pytest.raises(ParamError, match="-1"):
+    with pytest.raises(ParameterError, match="-1"):
         p.name_at(-1)
 
 
@@ -62,7 +62,7 @@ def test_expected_parameters_exist_with_documented_defaults():
 
 def _refused(p: Parameters, name: str, value, *fragments: str) -> None:
     before = p.as_dict()
-    with pytest.raises(ParamError) as info:
+    with pytest.raises(ParameterError) as info:
         p.set(name, value)
     text = str(info.value)
     assert name in text
@@ -93,7 +93,7 @@ def test_integer_parameter_refuses_fractions():
 
 
 def test_unknown_name_refused():
-    with pytest.raises(ParamError, match="NO_SUCH_PARAM"):
+    with pytest.raises(ParameterError, match="NO_SUCH_PARAM"):
         Parameters().set("NO_SUCH_PARAM", 1.0)
 
 
@@ -103,7 +103,7 @@ def test_range_edges_accepted_and_listeners_hear_accepted_changes_only():
     p.on_change(lambda n, v: heard.append((n, v)))
     assert p.set("COM_OF_LOSS_T", 0.05) == 0.05
     assert p.set("COM_OF_LOSS_T", 60.0) == 60.0
-    with pytest.raises(ParamError):
+    with pytest.raises(ParameterError):
         p.set("COM_OF_LOSS_T", 60.0001)
     assert heard == [("COM_OF_LOSS_T", 0.05), ("COM_OF_LOSS_T", 60.0)]
 
@@ -112,9 +112,9 @@ def test_validator_veto_leaves_table_unchanged():
     p = Parameters()
 
     def veto(name, value):
-        raise ParamError(f"{name}: {value:g} vetoed")
+        raise ParameterError(f"{name}: {value:g} vetoed")
 
-    with pytest.raises(ParamError, match="vetoed"):
+    with pytest.raises(ParameterError, match="vetoed"):
         p.set("ATT_C", 2.0, veto)
     assert p["ATT_C"] == Parameters()["ATT_C"]
 
@@ -128,7 +128,7 @@ def test_check_property(value):
     if ok:
         assert p.set("MPC_LAND_SPEED", value) == value
     else:
-        with pytest.raises(ParamError, match="MPC_LAND_SPEED"):
+        with pytest.raises(ParameterError, match="MPC_LAND_SPEED"):
             p.set("MPC_LAND_SPEED", value)
         assert p["MPC_LAND_SPEED"] == spec.default
 
@@ -175,7 +175,7 @@ def test_bad_line_refused_with_file_and_line_all_or_nothing(tmp_path, bad_line, 
     f.write_text(f"COM_OF_LOSS_T 2.0\n# comment\n{bad_line}\nMPC_LAND_SPEED 1.0\n")
     p = Parameters()
     before = p.as_dict()
-    with pytest.raises(ParamError) as info:
+    with pytest.raises(ParameterError) as info:
         p.load_file(f)
     text = str(info.value)
     assert f"{f}:3" in text
@@ -186,7 +186,7 @@ def test_bad_line_refused_with_file_and_line_all_or_nothing(tmp_path, bad_line, 
 def test_non_numeric_value_in_file_names_the_parameter(tmp_path):
     f = tmp_path / "p.parm"
     f.write_text("COM_OF_LOSS_T abc\n")
-    with pytest.raises(ParamError) as info:
+    with pytest.raises(ParameterError) as info:
         Parameters().load_file(f)
     text = str(info.value)
     assert f"{f}:1" in text and "abc" in text
@@ -194,5 +194,5 @@ def test_non_numeric_value_in_file_names_the_parameter(tmp_path):
 
 
 def test_missing_file_refused_naming_it(tmp_path):
-    with pytest.raises(ParamError, match=r"nope\.parm"):
+    with pytest.raises(ParameterError, match=r"nope\.parm"):
         Parameters().load_file(tmp_path / "nope.parm")

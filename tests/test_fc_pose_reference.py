@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fofro_fc.pose_reference import PoseReferenceGenerator
-from fofro_fc.quaternion import (
+from fofro_core.constants import DT_S
+from fofro_core.quaternion import (
     axis_angle,
     conjugate,
     euler123_to_quat,
@@ -20,9 +20,10 @@ from fofro_fc.quaternion import (
     multiply,
     normalized,
 )
+from fofro_fc.pose_reference import PoseReferenceGenerator
 from fofro_fc.reference import Prefilter
 
-DT = 0.001
+DT = DT_S
 
 
 def angle_between(a, b):

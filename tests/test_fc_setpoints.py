@@ -10,9 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from fofro_fc import frames
-from fofro_fc.quaternion import angle_between, axis_angle, normalized, rotate
-from fofro_fc.setpoints import Limits, TargetError, attitude_target, level_attitude_with_yaw, position_target
+from fofro_core import frames
+from fofro_core.frames import level_attitude_with_yaw
+from fofro_core.quaternion import angle_between, axis_angle, normalized, rotate
+from fofro_fc.setpoints import Limits, TargetError, attitude_target, position_target
 
 LIMITS = Limits(max_distance_m=100.0, max_speed_mps=10.0, max_accel_mps2=20.0, max_rate_radps=5.0)
 NAN = float("nan")
@@ -391,3 +392,41 @@ def test_yaw_then_attitude_level_quaternion_agrees_with_attitude_target():
     a = attitude_target(att(q_ned), LIMITS).q
     b = position_target(sp(POSITION_ONLY & ~YAW, yaw=yaw), REST, LIMITS).q_level
     assert angle_between(a, b) < 1e-6
+
+
+# -- the ground (issue 12) -------------------------------------------------------------------------
+
+GROUNDED = Limits(100.0, 10.0, 20.0, 5.0, rest_height_m=0.2, ground_depth_m=0.5)
+
+
+@pytest.mark.parametrize(
+    ("z_ned", "frame", "refused"),
+    [
+        (5.0, M.MAV_FRAME_LOCAL_NED, True),  # `fofro gcs goto 0 0 5`: 5 m below the ground
+        (0.31, M.MAV_FRAME_LOCAL_NED, True),  # just past the 0.5 m allowed below the rest height
+        (0.29, M.MAV_FRAME_LOCAL_NED, False),
+        (0.0, M.MAV_FRAME_LOCAL_NED, False),  # the origin, on the ground: allowed
+        (-5.0, M.MAV_FRAME_LOCAL_NED, False),
+        (5.0, M.MAV_FRAME_BODY_FRD, True),  # 5 m down from a vehicle resting level at 0.2 m
+        (0.4, M.MAV_FRAME_BODY_FRD, False),
+    ],
+)
+def test_targets_below_the_ground_are_refused_naming_the_value(z_ned, frame, refused):
+    resting = state_at((0.0, 0.0, 0.2), (1.0, 0.0, 0.0, 0.0))
+    msg = sp(POSITION_ONLY, pos=(0.0, 0.0, z_ned), frame=frame)
+    if refused:
+        absolute = z_ned - 0.2 if frame == M.MAV_FRAME_BODY_FRD else z_ned
+        with pytest.raises(TargetError, match=rf"position z = {absolute:.4g} m \(NED\) is below the ground"):
+            position_target(msg, resting, GROUNDED)
+    else:
+        assert position_target(msg, resting, GROUNDED).pos_enu_m is not None
+
+
+def test_no_ground_known_no_ground_check():
+    msg = sp(POSITION_ONLY, pos=(0.0, 0.0, 50.0))
+    assert position_target(msg, REST, LIMITS).pos_enu_m == pytest.approx((0.0, 0.0, -50.0))
+
+
+def test_a_velocity_target_is_not_a_position_below_the_ground():
+    msg = sp(VELOCITY_ONLY, vel=(0.0, 0.0, 1.0))
+    assert position_target(msg, REST, GROUNDED).vel_enu_mps == pytest.approx((0.0, 0.0, -1.0))

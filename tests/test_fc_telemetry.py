@@ -1,4 +1,4 @@
-"""Telemetry (fofro_fc.telemetry): message builders and the vehicle-time scheduler."""
+"""TelemetryStreams (fofro_fc.telemetry): message builders and the vehicle-time scheduler."""
 
 from __future__ import annotations
 
@@ -8,18 +8,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
+from pymavlink.dialects.v20 import development
 
-from fofro_fc import frames
+from fofro_core import frames
+from fofro_core.constants import DEFAULT_ORIGIN, DT_S
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import axis_angle, normalized
 from fofro_fc.commander import Commander
 from fofro_fc.control import ControlOutput
-from fofro_fc.modes import FlightMode
 from fofro_fc.params import Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
-from fofro_fc.quaternion import axis_angle, normalized
 from fofro_fc.reference import Reference
-from fofro_fc.telemetry import DEFAULT_INTERVALS_US, Telemetry, VehicleSnapshot
+from fofro_fc.telemetry import DEFAULT_INTERVALS_US, TelemetryStreams, VehicleSnapshot
 
-ORIGIN = (47.397742, 8.545594, 488.0)
+ORIGIN = DEFAULT_ORIGIN
 ZERO3 = (0.0, 0.0, 0.0)
 REST = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 FIFTY_HZ = [
@@ -34,9 +36,9 @@ ONE_HZ = [M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG
 
 def make(prearm=True, state=None):
     params = Parameters()
-    ref = PoseReferenceGenerator(3, 1.0, 1.0, 0.001, REST)
+    ref = PoseReferenceGenerator(3, 1.0, 1.0, DT_S, REST)
     commander = Commander(params, ref, lambda s, t: None)
-    tel = Telemetry(commander, ORIGIN, lambda: prearm)
+    tel = TelemetryStreams(commander, ORIGIN, lambda: prearm)
     snap = VehicleSnapshot(
         time_us=0,
         state=state or list(REST),
@@ -51,7 +53,7 @@ def pack(msg):
     """Pack with a MAVLink 2 encoder and decode it back: the message must survive the wire."""
     mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
     data = msg.pack(mav)
-    parser = M.MAVLink(None)
+    parser = development.MAVLink(None)  # common plus the standard-modes messages
     out = parser.parse_char(bytearray(data))
     assert out is not None and out.get_msgId() == msg.get_msgId()
     return out
@@ -138,6 +140,9 @@ def test_without_state_only_state_free_messages_are_built():
         M.MAVLINK_MSG_ID_SYS_STATUS,
         M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
         M.MAVLINK_MSG_ID_HOME_POSITION,
+        M.MAVLINK_MSG_ID_MISSION_CURRENT,
+        436,  # CURRENT_MODE
+        437,  # AVAILABLE_MODES_MONITOR
     }
 
 
@@ -162,7 +167,7 @@ def test_heartbeat_fields_disarmed_and_armed():
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert hb.custom_mode == 0x00060000
     assert hb.system_status == M.MAV_STATE_ACTIVE
-    commander.failsafe = "simulator link lost"
+    commander.on_sim_link_lost()
     assert pack(tel.heartbeat(snap)).system_status == M.MAV_STATE_CRITICAL
 
 
@@ -270,9 +275,20 @@ def test_extended_sys_state_and_autopilot_version():
         M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
         M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
         M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
     ):
         assert v.capabilities & cap
-    assert not v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # honest: no missions yet
+    # Honest: downloads are MISSION_ITEM_INT only, and there is no FTP, terrain or termination.
+    for cap in (
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT,
+        M.MAV_PROTOCOL_CAPABILITY_FTP,
+        M.MAV_PROTOCOL_CAPABILITY_TERRAIN,
+        M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION,
+        M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
+    ):
+        assert not v.capabilities & cap
 
 
 def test_every_builder_packs():

@@ -1,4 +1,4 @@
-"""The UDP MAVLink endpoint (fofro_fc.udp_link) over real loopback sockets."""
+"""The UDP MAVLink endpoint (fofro_core.udp_link) over real loopback sockets."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from fofro_fc.udp_link import UdpMavlink, parse_address
+from fofro_core.udp_link import UdpMavlink, parse_host_port
 
 
 @pytest.fixture
@@ -42,7 +42,8 @@ def drain(a: UdpMavlink, expect_datagrams: int, timeout: float = 1.0):
     deadline = time.monotonic() + timeout
     while a.counters.datagrams < target and time.monotonic() < deadline:
         select.select([a], [], [], 0.05)
-        out.extend(a.receive())
+        for data, addr in a.receive_datagrams():
+            out.extend((msg, addr, data) for msg in a.parse(data))
     return out
 
 
@@ -133,7 +134,8 @@ def test_many_bad_datagrams_then_good(link):
 
 def test_send_and_pack_use_our_identity(link):
     a, s = link
-    frame = a.send(M.MAVLink_heartbeat_message(29, 0, 0, 0, 0, 3), s.getsockname())
+    frame = a.pack(M.MAVLink_heartbeat_message(29, 0, 0, 0, 0, 3))
+    a.send_bytes(frame, s.getsockname())
     data, _ = s.recvfrom(1024)
     assert data == frame
     parsed = M.MAVLink(None).parse_char(bytearray(data))
@@ -150,7 +152,7 @@ def test_send_and_pack_use_our_identity(link):
     ],
 )
 def test_parse_address(text, expected):
-    assert parse_address(text) == expected
+    assert parse_host_port(text) == expected
 
 
 @pytest.mark.parametrize(
@@ -167,6 +169,62 @@ def test_parse_address(text, expected):
 )
 def test_parse_address_errors_name_the_text(text, fragment):
     with pytest.raises(ValueError) as info:
-        parse_address(text)
+        parse_host_port(text)
     assert fragment in str(info.value)
     assert repr(text) in str(info.value)
+
+
+def with_flags(
+    frame: bytes, flags: int, msg_class=M.MAVLink_command_long_message, signature: bytes = b""
+) -> bytes:
+    """``frame`` with other incompat flags and a CRC that is valid for them."""
+    from pymavlink.generator.mavcrc import x25crc
+
+    b = bytearray(frame)
+    b[2] = flags
+    crc = x25crc(bytes(b[1:-2]) + bytes((msg_class.crc_extra,))).crc
+    return bytes(b[:-2]) + crc.to_bytes(2, "little") + signature
+
+
+@pytest.mark.parametrize("flags", [0x02, 0x30, 0x80, 0xFE, 0x31])
+def test_unknown_incompat_flags_are_malformed(link, flags):
+    """MAVLink 2: a frame with an incompat flag the receiver does not know is dropped."""
+    a, s = link
+    s.sendto(with_flags(command(4), flags, signature=bytes(13) if flags & 1 else b""), a.address)
+    s.sendto(command(5), a.address)
+    got = drain(a, 2)
+    assert [m.param1 for m, _, _ in got] == [5.0]
+    assert a.counters.malformed == 1 and a.counters.bad_signature == 0
+
+
+def test_signed_frames_are_dropped_without_a_verifier_and_kept_with_one(link):
+    a, s = link
+    signed = with_flags(command(6), 0x01, signature=bytes(13))  # all-zero signature block
+    s.sendto(signed, a.address)
+    assert drain(a, 1) == [] and a.counters.bad_signature == 1
+    seen = []
+    a.verify_signature = lambda frame: seen.append(frame) or frame[-1] == 0
+    s.sendto(signed, a.address)
+    s.sendto(with_flags(command(7), 0x01, signature=bytes(12) + b"\x01"), a.address)
+    got = drain(a, 2)
+    assert [m.param1 for m, _, _ in got] == [6.0]  # the verifier's verdict decides
+    assert seen[0] == signed and a.counters.bad_signature == 2 and a.counters.malformed == 0
+
+
+def test_mavlink1_refused_on_a_mavlink2_only_link():
+    a = UdpMavlink(("127.0.0.1", 0), 1, 1, mavlink1=False)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        v1 = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        v1.WIRE_PROTOCOL_VERSION = "1.0"
+        s.sendto(
+            M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, 8, 0, 0, 0, 3).pack(v1, force_mavlink1=True),
+            a.address,
+        )
+        s.sendto(heartbeat(), a.address)
+        got = drain(a, 2)
+        assert [m.get_type() for m, _, _ in got] == ["HEARTBEAT"] and got[0][2][0] == 0xFD
+        assert a.counters.refused_mavlink1 == 1 and a.counters.malformed == 0
+    finally:
+        a.close()
+        s.close()

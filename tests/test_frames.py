@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -10,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from fofro_fc import frames
-from fofro_fc.quaternion import euler123_to_quat, multiply, rotate, to_dcm
+from fofro_core import frames
+from fofro_core.quaternion import euler123_to_quat, multiply, rotate, to_dcm
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 vectors = st.tuples(finite, finite, finite)
@@ -174,3 +175,85 @@ def test_odometry_of_level_hover_at_20_m():
     # Nose east, moving east at 0.5 m/s and descending at 1 m/s: forward 0.5, down +1 in FRD.
     np.testing.assert_allclose((odo["vx"], odo["vy"], odo["vz"]), (0.5, 0.0, 1.0), atol=1e-15)
     assert (odo["rollspeed"], odo["pitchspeed"], odo["yawspeed"]) == (0.1, -0.2, -0.3)
+
+
+angles = st.floats(-10.0, 10.0, allow_nan=False)
+
+
+@given(angles)
+@settings(max_examples=200, deadline=None)
+def test_heading_of_a_level_attitude_is_its_yaw(yaw):
+    q = frames.level_attitude_with_yaw(yaw)
+    heading = frames.heading_ned_rad(q)
+    assert math.isclose(math.remainder(heading - yaw, 2.0 * math.pi), 0.0, abs_tol=1e-12)
+    # Level: body up is ENU up; nose at yaw clockwise from north (east = sin, north = cos).
+    assert np.allclose(rotate(q, (0.0, 0.0, 1.0)), (0.0, 0.0, 1.0), atol=1e-12)
+    assert np.allclose(rotate(q, (1.0, 0.0, 0.0)), (math.sin(yaw), math.cos(yaw), 0.0), atol=1e-12)
+
+
+@given(unit_quaternions())
+@settings(max_examples=300, deadline=None)
+def test_heading_is_the_yaw_of_the_ned_frd_attitude(q_enu_flu):
+    """Independently: scipy's intrinsic z-y-x Euler angles of q NED←FRD; the yaw is the
+    heading wherever the nose is not vertical."""
+    q_ned_frd = frames.quat_enu_flu_to_ned_frd(q_enu_flu)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # scipy's gimbal-lock note: skipped below
+        yaw, pitch, _ = Rotation.from_quat(frames.scalar_last(q_ned_frd)).as_euler("ZYX")
+    if abs(abs(pitch) - math.pi / 2.0) < 1e-3:
+        return  # gimbal lock: the heading of a vertical nose is not defined
+    heading = frames.heading_ned_rad(q_enu_flu)
+    assert math.isclose(math.remainder(heading - yaw, 2.0 * math.pi), 0.0, abs_tol=1e-6)
+
+
+@given(st.floats(-180.0, 180.0), st.floats(-89.0, 89.0), st.floats(-180.0, 180.0))
+@settings(max_examples=300, deadline=None)
+def test_mavlink_euler_degrees_against_scipy(roll, pitch, yaw):
+    q = frames.quat_ned_frd_from_euler_deg(roll, pitch, yaw)
+    expected = Rotation.from_euler("ZYX", (yaw, pitch, roll), degrees=True).as_quat()
+    assert same_rotation(frames.scalar_last(q), expected, 1e-12)
+
+
+latitudes = st.floats(-80.0, 80.0, allow_nan=False)
+longitudes = st.floats(-179.0, 179.0, allow_nan=False)
+offsets_m = st.floats(-20_000.0, 20_000.0, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(latitudes, longitudes, offsets_m, offsets_m, st.floats(-500.0, 500.0, allow_nan=False))
+def test_geodetic_projection_round_trip(lat0, lon0, north, east, down):
+    # Mission items and fences come in lat/lon: the inverse projection must undo the one
+    # telemetry uses, to well under a millimetre within 20 km of the origin.
+    origin = (lat0, lon0, 488.0)
+    lat, lon, alt = frames.ned_to_geodetic((north, east, down), origin)
+    back = frames.geodetic_to_ned(lat, lon, alt, origin)
+    assert back == pytest.approx((north, east, down), abs=1e-4)
+
+
+def test_geodetic_projection_against_the_sphere():
+    # Independent check: 0.001° of latitude is R·π/180·0.001 m north on the sphere, and
+    # 0.001° of longitude at latitude φ is R·cos φ·π/180·0.001 m east (to first order).
+    origin = (47.397742, 8.545594, 488.0)
+    north, east, down = frames.geodetic_to_ned(origin[0] + 0.001, origin[1], 500.0, origin)
+    assert north == pytest.approx(frames.EARTH_RADIUS_M * math.radians(0.001), rel=1e-6)
+    assert east == pytest.approx(0.0, abs=1e-9) and down == pytest.approx(-12.0)
+    _, east, _ = frames.geodetic_to_ned(origin[0], origin[1] + 0.001, 488.0, origin)
+    expected = frames.EARTH_RADIUS_M * math.cos(math.radians(origin[0])) * math.radians(0.001)
+    assert east == pytest.approx(expected, rel=1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(allow_nan=False, allow_infinity=False, width=32), min_size=13, max_size=13),
+    st.integers(0, 2**64 - 1),
+)
+def test_the_loops_odometry_conversion_is_the_composed_one_bit_for_bit(values, time_usec):
+    """frames.odometry_values_to_state, written out for the 1 kHz loop, against
+    odometry_to_state, which composes the named conversions: the same bits (replay of old
+    logs depends on it)."""
+    import struct
+
+    n, e, d, w, x, y, z, u, v, wd, p, q, r = values
+    composed = frames.odometry_to_state((n, e, d), (w, x, y, z), (u, v, wd), (p, q, r))
+    flat = frames.odometry_values_to_state((time_usec, *values))
+    assert struct.pack("<13d", *flat) == struct.pack("<13d", *composed)

@@ -11,11 +11,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc import frames
-from fofro_fc.modes import FlightMode
-from fofro_fc.quaternion import angle_between, euler123_to_quat, rotate
+from fofro_core import frames
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import angle_between, euler123_to_quat, rotate
 from ground import params
-from ground.client import Telemetry, parse_address
+from ground.client import Telemetry, parse_connection
 from ground.mission import _lerp, _nlerp, error_stats, paper_targets, tracking_errors, value_at
 from ground.targets import AttitudeTarget, PositionTarget, yaw_enu_to_ned
 
@@ -148,14 +148,14 @@ def test_altitude_sign() -> None:
         ("udpin:127.0.0.1:0", ("udpin", "127.0.0.1", 0)),
     ],
 )
-def test_parse_address(text: str, expected: tuple) -> None:
-    assert parse_address(text) == expected
+def test_parse_connection(text: str, expected: tuple) -> None:
+    assert parse_connection(text) == expected
 
 
 @pytest.mark.parametrize("text", ["tcp:127.0.0.1:5760", "udpin:14550", "udpout:host:0", "udpin:h:99999", "x"])
-def test_parse_address_refuses(text: str) -> None:
+def test_parse_connection_refuses(text: str) -> None:
     with pytest.raises(ValueError, match=r"udpin|port"):
-        parse_address(text)
+        parse_connection(text)
 
 
 # --------------------------------------------------------------------------- parameter values
@@ -220,13 +220,23 @@ def test_unencodable_values_are_refused(value: float, param_type: int, bytewise:
 
 
 def test_paper_targets_follow_73_74_in_ned() -> None:
+    """Expected values worked out by hand from (73)-(74), not through the frames code.
+
+    t = 1 s: θ_d = 0, the body FLU is aligned with ENU: nose east, left north, up. In NED/FRD
+    the nose (x) is east = NED (0, 1, 0), right (y) is south = (−1, 0, 0), down is down: a yaw
+    of +90° about D, q = (cos 45°, 0, 0, sin 45°).
+    t = 7 s: θ_d = (0, π/2, π/2): R = R_x(0) R_y(π/2) R_z(π/2) takes FLU x to north, y to up
+    and z to east. In NED/FRD the nose is north (1, 0, 0), right is down (0, 0, 1) and down is
+    west (0, −1, 0): a roll of +90° about N, q = (cos 45°, sin 45°, 0, 0).
+    """
+    h = math.sqrt(0.5)
     pos, att = paper_targets(1.0)
     assert pos.position_m == (0.0, 0.0, -20.0) and pos.type_mask == 3576
-    assert att.q_ned_frd == pytest.approx(frames.quat_enu_flu_to_ned_frd((1.0, 0.0, 0.0, 0.0)))
+    assert angle_between(att.q_ned_frd, (h, 0.0, 0.0, h)) < 1e-12
     pos, att = paper_targets(7.0)
-    assert pos.position_m == pytest.approx((25.0 * math.cos(2.0), 35.0, -20.0))
-    expected = frames.quat_enu_flu_to_ned_frd(euler123_to_quat(0.0, math.pi / 2, math.pi / 4 * 2.0))
-    assert angle_between(att.q_ned_frd, expected) == pytest.approx(0.0, abs=1e-9)
+    # (73): (X, Y, Z) = (5t, 25 cos(t − 5), 20) ENU → NED (Y, X, −Z).
+    assert pos.position_m == pytest.approx((25.0 * math.cos(2.0), 35.0, -20.0), abs=1e-12)
+    assert angle_between(att.q_ned_frd, (h, h, 0.0, 0.0)) < 1e-12
 
 
 def test_value_at_is_exact_or_interpolated_within_a_gap() -> None:

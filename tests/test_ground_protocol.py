@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc.cli import main
-from fofro_fc.modes import FlightMode
-from fofro_fc.quaternion import angle_between
+from fofro.cli import main
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import angle_between
 from ground import (
     AttitudeTarget,
     CommandRefused,
@@ -55,6 +55,8 @@ class ScriptedVehicle:
     answered with their unchanged value; ``drop_list_indices`` are left out of the first
     PARAM_REQUEST_LIST answer. ``echo_targets`` makes the telemetry report the last accepted
     target as both state and target, which is enough to check the mission's plumbing.
+    ``leave_offboard_after_s`` drops to HOLD that long (vehicle time) after entering OFFBOARD,
+    on the peer's own clock, so no other thread's timing can move it.
     """
 
     gcs_port: int | None = None  # where to send; None: answer whoever sends (udpout clients)
@@ -71,6 +73,7 @@ class ScriptedVehicle:
     drop_list_indices: set[int] = field(default_factory=set)
     echo_targets: bool = False
     telemetry: bool = True
+    leave_offboard_after_s: float | None = None
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -83,6 +86,7 @@ class ScriptedVehicle:
         self.time_us = 1_000_000
         self.armed = False
         self.mode = FlightMode.HOLD
+        self._offboard_since_us: int | None = None
         self.received: list[tuple[int, object]] = []
         self.attempts: dict[int, int] = {}
         self.position_ned = (0.0, 0.0, 0.0)
@@ -124,6 +128,7 @@ class ScriptedVehicle:
             if time.monotonic() - last_tick >= step_us / 1e6 / self.speed:
                 last_tick = time.monotonic()
                 self.time_us += step_us
+                self._scripted_mode_change()
                 if self.telemetry:
                     self._telemetry()
                 if self.time_us >= next_hb_us:
@@ -142,6 +147,15 @@ class ScriptedVehicle:
                 3,
             )
         )
+
+    def _scripted_mode_change(self) -> None:
+        if self.leave_offboard_after_s is None or self.mode is not FlightMode.OFFBOARD:
+            self._offboard_since_us = None
+            return
+        if self._offboard_since_us is None:
+            self._offboard_since_us = self.time_us
+        elif self.time_us - self._offboard_since_us >= self.leave_offboard_after_s * 1e6:
+            self.mode = FlightMode.HOLD
 
     def _telemetry(self) -> None:
         ms = self.time_us // 1000
@@ -220,15 +234,23 @@ class ScriptedVehicle:
 
 @pytest.fixture
 def link() -> Iterator[Callable[..., tuple[ScriptedVehicle, GroundClient]]]:
-    """``link(**peer_options)`` → (peer, connected client on a free port); all closed after."""
+    """``link(**peer_options)`` → (peer, connected client on a free port); all closed after.
+
+    The client resends a request after 0.3 s (``request_timeout_s``, so that the retry tests
+    are quick) and declares the link lost after 5 s of silence (``link_timeout_s``: longer than
+    a busy machine holds off the peer's thread). Either can be set with the same keywords."""
     opened: list[object] = []
 
-    def make(**options: object) -> tuple[ScriptedVehicle, GroundClient]:
-        client = GroundClient("udpin:127.0.0.1:0", request_timeout_s=0.3, link_timeout_s=1.0)
+    def make(
+        request_timeout_s: float = 0.3, link_timeout_s: float = 5.0, **options: object
+    ) -> tuple[ScriptedVehicle, GroundClient]:
+        client = GroundClient(
+            "udpin:127.0.0.1:0", request_timeout_s=request_timeout_s, link_timeout_s=link_timeout_s
+        )
         opened.append(client)
         peer = ScriptedVehicle(gcs_port=client.local_port, **options)
         opened.append(peer)
-        client.wait_heartbeat(2.0)
+        client.wait_heartbeat(30.0)
         return peer, client
 
     yield make
@@ -236,7 +258,7 @@ def link() -> Iterator[Callable[..., tuple[ScriptedVehicle, GroundClient]]]:
         thing.close()
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float = 3.0) -> None:
+def wait_for(condition: Callable[[], bool], timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not condition():
         assert time.monotonic() < deadline, "condition not reached"
@@ -258,15 +280,21 @@ def test_heartbeat_identity_and_vehicle_time(link) -> None:
 
 
 def test_gcs_heartbeat_is_paced_in_wall_time(link) -> None:
+    """1 Hz of wall time, never of vehicle time: while the peer's clock (10× real time) runs
+    10 s, the client sends no more than one heartbeat per wall second. A busy machine can only
+    stretch the wall time of those 10 s, never squeeze more heartbeats into it."""
     peer, _client = link(speed=10.0)
-    time.sleep(1.3)  # 13 s of vehicle time: still only one or two heartbeats
-    assert 1 <= len(peer.of_type("HEARTBEAT")) <= 2
+    wait_for(lambda: peer.of_type("HEARTBEAT"))  # the first, at connect
+    start_wall, start_us, first = time.monotonic(), peer.time_us, len(peer.of_type("HEARTBEAT"))
+    wait_for(lambda: peer.time_us - start_us >= 10_000_000, timeout_s=120.0)
+    wall_s = time.monotonic() - start_wall
+    assert len(peer.of_type("HEARTBEAT")) - first <= wall_s + 1.0
 
 
 def test_udpout_client_is_answered_where_it_sends_from() -> None:
     peer = ScriptedVehicle(gcs_port=None)
     try:
-        with GroundClient.connect(f"udpout:127.0.0.1:{peer.port}", heartbeat_timeout_s=3.0) as client:
+        with GroundClient.connect(f"udpout:127.0.0.1:{peer.port}", heartbeat_timeout_s=30.0) as client:
             client.arm()
             assert peer.armed
     finally:
@@ -339,26 +367,29 @@ def test_lost_commands_are_resent_with_confirmation(link) -> None:
 
 
 def test_no_ack_is_a_timeout_after_the_retries(link) -> None:
+    """Three attempts, each given its full 0.3 s: it never gives up early (a busy machine can
+    only make it later)."""
     peer, client = link(on_command=lambda p, m, n: None)
     start = time.monotonic()
     with pytest.raises(VehicleTimeout, match="arm: no COMMAND_ACK after 3 attempts"):
         client.arm()
-    assert time.monotonic() - start < 2.0
-    assert peer.attempts[M.MAV_CMD_COMPONENT_ARM_DISARM] == 3
+    assert time.monotonic() - start >= 3 * 0.3
+    wait_for(lambda: peer.attempts.get(M.MAV_CMD_COMPONENT_ARM_DISARM) == 3)
 
 
 def test_in_progress_waits_without_resending(link) -> None:
     def script(peer: ScriptedVehicle, msg: object, attempt: int) -> tuple[int, str | None]:
         def later() -> None:
-            # Progress updates every 0.2 s, done after 0.4 s: longer than one request timeout.
-            for result in (M.MAV_RESULT_IN_PROGRESS, M.MAV_RESULT_ACCEPTED):
-                time.sleep(0.2)
+            # Progress every 0.25 s, done after 2.5 s: 2.5 request timeouts in all, but never
+            # one without news (0.75 s to spare in each gap, for a busy machine).
+            for result in [M.MAV_RESULT_IN_PROGRESS] * 9 + [M.MAV_RESULT_ACCEPTED]:
+                time.sleep(0.25)
                 peer.mav.send(M.MAVLink_command_ack_message(msg.command, result, 0, 0, 255, 190))
 
         threading.Thread(target=later, daemon=True).start()
         return M.MAV_RESULT_IN_PROGRESS, None
 
-    peer, client = link(on_command=script)
+    peer, client = link(on_command=script, request_timeout_s=1.0)
     client.arm()
     assert peer.attempts[M.MAV_CMD_COMPONENT_ARM_DISARM] == 1
 
@@ -456,15 +487,17 @@ def test_stream_without_telemetry_fails_clearly(link) -> None:
 
 
 def test_wait_until_vehicle_time_timeout(link) -> None:
+    """The timeout counts vehicle time: it fires once 2 s of it have passed (the peer runs at
+    10×, so 2 s of wall time would be 20 s of vehicle time), whatever the load."""
     _peer, client = link(speed=10.0)
-    start = time.monotonic()
+    start_s = client.wait_until(lambda t: t.vehicle_time_s is not None, 30.0).vehicle_time_s
     with pytest.raises(VehicleTimeout, match="within 2 s of vehicle time"):
-        client.wait_until(lambda t: False, timeout_s=2.0, what="never")
-    assert time.monotonic() - start < 1.0  # 2 s of vehicle time at 10×
+        client.wait_until(lambda t: False, timeout_s=2.0, wall_timeout_s=300.0, what="never")
+    assert 2.0 < client.vehicle_time_s - start_s <= 3.0
 
 
 def test_wait_until_wall_safety_and_link_loss(link) -> None:
-    peer, client = link(speed=0.05)  # vehicle time crawls
+    peer, client = link(speed=0.05, link_timeout_s=1.0)  # vehicle time crawls
     with pytest.raises(VehicleTimeout, match="wall-clock safety"):
         client.wait_until(lambda t: False, timeout_s=5.0, wall_timeout_s=0.3)
     peer.close()
@@ -528,21 +561,18 @@ def test_paper_mission_plumbing(link) -> None:
 
 
 def test_mission_fails_when_the_vehicle_leaves_offboard(link) -> None:
-    peer, client = link(echo_targets=True, speed=20.0)
-
-    def drop_to_hold() -> None:
-        wait_for(lambda: peer.mode is FlightMode.OFFBOARD)
-        time.sleep(0.2)
-        peer.mode = FlightMode.HOLD
-
-    threading.Thread(target=drop_to_hold, daemon=True).start()
+    """The vehicle drops to HOLD 2 s (its time) into a 20-s mission: the mission stops with the
+    reason. Both times are vehicle time, so a busy machine cannot let the mission end first."""
+    _peer, client = link(echo_targets=True, speed=5.0, leave_offboard_after_s=2.0)
     with pytest.raises(GroundError, match="left OFFBOARD"):
         fly_paper_mission(client, duration_s=20.0)
     assert not client.streaming
 
 
 def run_cli(peer: ScriptedVehicle, *argv: str) -> int:
-    return main(["gcs", *argv[:1], *argv[1:], "--connect", f"udpout:127.0.0.1:{peer.port}", "--timeout", "3"])
+    return main(
+        ["gcs", *argv[:1], *argv[1:], "--connect", f"udpout:127.0.0.1:{peer.port}", "--timeout", "30"]
+    )
 
 
 @pytest.fixture

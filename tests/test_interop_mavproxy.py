@@ -8,8 +8,18 @@ Headless notes (MAVProxy 1.8.x): no ``--console``/``--map`` and no DISPLAY are n
 ``--daemon``/``--non-interactive`` MAVProxy ignores stdin, so it runs interactively with a
 pipe for stdin; closing the pipe (EOF) ends its input loop, SIGTERM alone does not. The module
 list leaves out ``ftp`` (the FC has no MAVLink FTP; MAVProxy would wait for the FTP fetch to time
-out before falling back to PARAM_REQUEST_LIST) and the mission/fence/rally modules (no
-mission protocol yet).
+out before falling back to PARAM_REQUEST_LIST); the mission module is tested on its own
+(test_interop_mavproxy_mission.py).
+
+The stack runs in real time, as a vehicle does for a ground station. In lockstep the FC sends
+its 50-Hz telemetry 5-9× faster, 1500-2500 datagrams a second, and MAVProxy reads them in one
+Python thread through a default 208 KiB socket buffer (about 300 of these small datagrams):
+whenever a busy machine holds MAVProxy off the CPU for a tenth of a second the kernel drops
+datagrams at its socket (seen: 334 in one run with both cores busy), and MAVProxy sends
+``arm`` once and never again, so a dropped COMMAND_ACK was the "no ACK in 10 s" flake. At 1×
+the same buffer holds a second of telemetry. The waits are generous failure detectors (a
+loaded machine may take seconds just to start MAVProxy), and a failure reports the socket's
+drop counter, so a loss can never pass for a missing answer again.
 """
 
 from __future__ import annotations
@@ -27,10 +37,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from fofro_fc.modes import FlightMode
+from fofro_core.modes import FlightMode
 from fofro_fc.params import SPECS
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = pytest.mark.timeout(300)
+WAIT_S = 60.0  # for any one expected line or message: a hung peer, not a slow one
 
 M = mavutil.mavlink
 MODULES = "param,arm,mode,misc,cmdlong"
@@ -40,10 +51,11 @@ HOLD = FlightMode.HOLD.custom_mode
 class MavProxy:
     """``mavproxy.py`` as a child process: commands on stdin, output lines in a queue."""
 
-    def __init__(self, master: str, state_dir: Path) -> None:
+    def __init__(self, master: str, state_dir: Path, modules: str = MODULES) -> None:
+        self.port = int(master.rsplit(":", 1)[1])  # the UDP port MAVProxy listens on (udpin:)
         exe = Path(sys.executable).with_name("mavproxy.py")
         cmd = [str(exe) if exe.exists() else "mavproxy.py", f"--master={master}",
-               f"--state-basedir={state_dir}", f"--default-modules={MODULES}",
+               f"--state-basedir={state_dir}", f"--default-modules={modules}",
                "--source-system=255", "--source-component=190"]  # fmt: skip
         env = dict(os.environ, PYTHONUNBUFFERED="1", HOME=str(state_dir))  # no ~/.mavinit.scr
         env.pop("DISPLAY", None)
@@ -66,7 +78,7 @@ class MavProxy:
         self.proc.stdin.write(command + "\n")
         self.proc.stdin.flush()
 
-    def expect(self, pattern: str, timeout_s: float = 10.0) -> re.Match[str]:
+    def expect(self, pattern: str, timeout_s: float = WAIT_S) -> re.Match[str]:
         """The first new output line matching ``pattern`` (a regex), within ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         regex = re.compile(pattern)
@@ -82,8 +94,8 @@ class MavProxy:
                 return match
         tail = "\n".join(self.transcript[-40:])
         pytest.fail(
-            f"MAVProxy did not print /{pattern}/ within {timeout_s} s "
-            f"(exit code {self.proc.poll()}); its output:\n{tail}"
+            f"MAVProxy did not print /{pattern}/ within {timeout_s} s (exit code {self.proc.poll()}, "
+            f"{udp_drops(self.port)} datagrams dropped at its socket); its output:\n{tail}"
         )
 
     def stop(self) -> int:
@@ -103,11 +115,21 @@ class MavProxy:
         return proc.returncode
 
 
+def udp_drops(port: int) -> int | str:
+    """Datagrams the kernel dropped at the loopback UDP socket bound to ``port`` (Linux)."""
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return "unknown"
+    counts = [int(f[-1]) for f in map(str.split, lines) if f[1].endswith(f":{port:04X}")]
+    return sum(counts) if counts else "unknown"
+
+
 class Peer:
     """An independent pymavlink peer on the FC's GCS socket (the FC answers every peer).
 
-    A thread reads all the time: at ~5x real time the FC sends ~2000 datagrams/s, and an
-    idle socket would overflow and drop the one message a check is waiting for.
+    A thread reads all the time, through a 4 MiB socket buffer, so that no datagram is dropped
+    while the test waits for MAVProxy.
     """
 
     KINDS = ("HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT")
@@ -132,7 +154,7 @@ class Peer:
             if msg is not None and msg.get_srcSystem() == 1:
                 self.messages.put(msg)
 
-    def wait(self, predicate, timeout_s: float = 10.0):
+    def wait(self, predicate, timeout_s: float = WAIT_S):
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
             try:
@@ -153,6 +175,7 @@ def _is(kind: str):
     return lambda m: m.get_type() == kind
 
 
+@pytest.mark.sitl_speed("1")
 def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
     stack, gcs_port = sitl_stack
     peer = Peer(stack.gcs_bind_port)
@@ -163,7 +186,7 @@ def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
 
         # Connect: MAVProxy detects vehicle 1:1 and shows its mode. Autopilot GENERIC has no
         # mode names in MAVProxy, so its prompt carries the raw custom_mode: PX4's HOLD.
-        mavproxy.expect(r"Detected vehicle 1:1", 20.0)
+        mavproxy.expect(r"Detected vehicle 1:1")
         mavproxy.expect(rf"Mode\({HOLD}\)>")
         mavproxy.send("status HEARTBEAT")
         m = mavproxy.expect(
@@ -180,7 +203,7 @@ def test_mavproxy_headless_sees_fetches_params_and_arms(sitl_stack, tmp_path):
         # The full parameter list over the PARAM protocol, then saved and read back.
         mavproxy.send("param fetch")
         mavproxy.expect(r"Requested parameter list$")
-        m = mavproxy.expect(r"Received (\d+) parameters$", 20.0)
+        m = mavproxy.expect(r"Received (\d+) parameters$")
         assert int(m.group(1)) == len(SPECS)
         saved = tmp_path / "fofro.parm"
         mavproxy.send(f"param save {saved}")

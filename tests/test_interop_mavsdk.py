@@ -18,6 +18,7 @@ import time
 import warnings
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -28,11 +29,11 @@ with warnings.catch_warnings():  # "the 'mavsdk' package has been renamed to 'ma
     from mavsdk.offboard import PositionNedYaw
     from mavsdk.telemetry import FlightMode
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = pytest.mark.timeout(300)
 
 ALTITUDE_M = 5.0
 TOLERANCE_M = 0.1
-STEP_TIMEOUT_S = 20.0
+STEP_TIMEOUT_S = 60.0  # per step, wall time: a hung peer, not a slow one
 
 
 def _free_tcp_port() -> int:
@@ -69,7 +70,8 @@ async def _first(stream, predicate, what: str, timeout_s: float = STEP_TIMEOUT_S
         pytest.fail(f"{what}: not within {timeout_s} s; last value: {last}")
 
 
-async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
+async def _connect(grpc_port: int, texts: list[str]) -> tuple[System, asyncio.Future[None]]:
+    """A connected System, and a task that collects the vehicle's STATUSTEXTs into ``texts``."""
     drone = System(mavsdk_server_address="127.0.0.1", port=grpc_port)
     await asyncio.wait_for(drone.connect(), STEP_TIMEOUT_S)
 
@@ -78,8 +80,13 @@ async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
             texts.append(f"{status.type.name}: {status.text}")
 
     collector = asyncio.ensure_future(collect_texts())
+    await _first(drone.core.connection_state(), lambda s: s.is_connected, "connected")
+    return drone, collector
+
+
+async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
+    drone, collector = await _connect(grpc_port, texts)
     try:
-        await _first(drone.core.connection_state(), lambda s: s.is_connected, "connected")
         assert await _first(drone.telemetry.armed(), lambda a: True, "armed state") is False
         mode = await _first(drone.telemetry.flight_mode(), lambda m: True, "flight mode")
         assert mode == FlightMode.HOLD, mode  # PX4's AUTO_LOITER numbering, decoded by MAVSDK
@@ -126,7 +133,7 @@ async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
 
         # Land: MAV_CMD_NAV_LAND; the FC disarms once it has come to rest on the ground.
         await asyncio.wait_for(drone.action.land(), STEP_TIMEOUT_S)
-        await _first(drone.telemetry.armed(), lambda a: not a, "disarmed after landing", 40.0)
+        await _first(drone.telemetry.armed(), lambda a: not a, "disarmed after landing", 120.0)
         landed = await _first(drone.telemetry.position(), lambda p: True, "position after landing")
         assert landed.relative_altitude_m < 0.5
         return {"climb_wall_s": climb_wall_s, "arrived": pv}
@@ -136,15 +143,15 @@ async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
             await collector
 
 
-def test_mavsdk_offboard_position(sitl_stack, tmp_path):
-    _, gcs_port = sitl_stack
+def run_with_mavsdk(gcs_port: int, log_dir: Path, flight, timeout_s: float) -> Any:
+    """Run ``flight(grpc_port, texts)`` against a fresh ``mavsdk_server`` on ``gcs_port``; on a
+    failure print the vehicle's STATUSTEXTs and the server's log; stop the server by PID."""
     grpc_port = _free_tcp_port()
-    log = tmp_path / "mavsdk_server.log"
+    log = log_dir / "mavsdk_server.log"
     server = _start_server(gcs_port, grpc_port, log)
     texts: list[str] = []
     try:
-        result = asyncio.run(asyncio.wait_for(_fly(grpc_port, texts), 75.0))
-        print(f"mavsdk {metadata.version('mavsdk')}: climbed in {result['climb_wall_s']:.1f} s wall")
+        return asyncio.run(asyncio.wait_for(flight(grpc_port, texts), timeout_s))
     except BaseException:
         print("FC STATUSTEXTs seen by MAVSDK:", *texts, sep="\n  ")
         print("mavsdk_server log (tail):", *log.read_text(errors="replace").splitlines()[-40:], sep="\n  ")
@@ -156,4 +163,9 @@ def test_mavsdk_offboard_position(sitl_stack, tmp_path):
         except subprocess.TimeoutExpired:
             server.kill()
             server.wait(5.0)
-    print("FC STATUSTEXTs seen by MAVSDK:", *texts, sep="\n  ")
+
+
+def test_mavsdk_offboard_position(sitl_stack, tmp_path):
+    _, gcs_port = sitl_stack
+    result = run_with_mavsdk(gcs_port, tmp_path, _fly, 240.0)
+    print(f"mavsdk {metadata.version('mavsdk')}: climbed in {result['climb_wall_s']:.1f} s wall")

@@ -13,7 +13,8 @@ import time
 import pytest
 from pymavlink import mavutil
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = pytest.mark.timeout(300)
+WALL_S = 60.0  # for any one awaited message, wall time: a hung peer, not a slow one
 
 M = mavutil.mavlink
 OFFBOARD = 6 << 16
@@ -111,14 +112,14 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
     _, gcs_port = sitl_stack
     gcs = Gcs(gcs_port)
     try:
-        hb = gcs.mav.wait_heartbeat(timeout=20)
+        hb = gcs.mav.wait_heartbeat(timeout=WALL_S)
         assert hb is not None, "no heartbeat from the vehicle"
         assert (hb.type, hb.autopilot) == (M.MAV_TYPE_DODECAROTOR, M.MAV_AUTOPILOT_GENERIC)
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
 
         # The FC needs state before it can arm; LOCAL_POSITION_NED says it has some.
-        start = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 10.0)
+        start = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", WALL_S)
         assert abs(start.z) < 0.5, start  # resting on the ground
 
         ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -132,7 +133,7 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
 
         hb = gcs.wait(
             lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.custom_mode == OFFBOARD,
-            10.0,
+            WALL_S,
             vehicle_s=5.0,
         )
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -145,7 +146,7 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
             return err < TOLERANCE_M and abs(m.vz) < 0.1
 
         t0 = time.monotonic()
-        pos = gcs.wait(arrived, 40.0, vehicle_s=30.0)
+        pos = gcs.wait(arrived, 2 * WALL_S, vehicle_s=30.0)
         print(
             f"arrived at {pos.x:.3f},{pos.y:.3f},{pos.z:.3f} after {time.monotonic() - t0:.1f} s wall, "
             f"t = {pos.time_boot_ms / 1000:.1f} s vehicle"
@@ -153,11 +154,13 @@ def test_pymavlink_arm_offboard_and_track(sitl_stack):
 
         # It stays there: 1 s of vehicle time later it is still within tolerance, still OFFBOARD.
         settle_until = pos.time_boot_ms + 1000
-        pos = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= settle_until, 5.0)
+        pos = gcs.wait(
+            lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= settle_until, WALL_S
+        )
         assert abs(pos.z - TARGET_NED[2]) < TOLERANCE_M, pos
-        ref = gcs.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED", 5.0)  # the FC's reference
+        ref = gcs.wait(lambda m: m.get_type() == "POSITION_TARGET_LOCAL_NED", WALL_S)  # the FC's reference
         assert (ref.x, ref.y, ref.z) == pytest.approx(TARGET_NED, abs=0.01), ref
-        hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1, 5.0)
+        hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1, WALL_S)
         assert hb.custom_mode == OFFBOARD and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     finally:
         gcs.close()

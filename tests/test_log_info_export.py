@@ -16,11 +16,20 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc.cli import main
+from fofro.cli import main
+from fofro_core.udp_link import split_frames
+from fofro_fc.recording import (
+    DEFAULT_LOG_PROFILE,
+    LOG_PROFILES,
+    STEP_FIELDS,
+    STEP_RECORD,
+    Kind,
+    encode_json,
+    unpack_address,
+)
 from logs.export import export_csv, export_tlog, start_epoch_us
 from logs.info import format_info
 from logs.mcap_log import FlightLog, McapLogWriter, read_log
-from logs.records import STEP_FIELDS, STEP_RECORD, Kind, encode_json, unpack_address
 
 # -- helpers --------------------------------------------------------------------------------
 
@@ -81,7 +90,12 @@ def test_info_of_a_real_flight(short_flight_log: Path, capsys: pytest.CaptureFix
     assert 5.9 <= duration <= 6.5
     step_line = next(line for line in out.splitlines() if line.strip().startswith("/fc/step "))
     count, rate = step_line.split()[1:3]
-    assert int(count) > 5900 and float(rate) == pytest.approx(1000.0, rel=0.01)
+    # The default (lean) profile records every 20th control step of the 1 kHz loop.
+    every = LOG_PROFILES[DEFAULT_LOG_PROFILE].step_record_every
+    assert int(count) > 5900 // every and float(rate) == pytest.approx(1000.0 / every, rel=0.01)
+    for raw in ("/mavlink/sim/in", "/mavlink/sim/out"):  # every state in, every actuator frame out
+        line = next(line for line in out.splitlines() if line.strip().startswith(raw + " "))
+        assert float(line.split()[2]) == pytest.approx(1000.0, rel=0.02), line
     assert "fofro-paper" in out and "git revision" in out
     timeline = out.split("Mode timeline:")[1].split("Failsafes:")[0]
     assert "OFFBOARD" in timeline and "HOLD" in timeline
@@ -136,8 +150,10 @@ def test_csv_export_has_step_columns_and_rows(flight: FlightLog, tmp_path: Path)
         assert tuple(float(x) for x in row[2 : 2 + len(STEP_FIELDS)]) == STEP_RECORD.unpack(rec.payload)
     with (tmp_path / "csv" / "mavlink_sim_in.csv").open() as fh:
         frames = list(csv.DictReader(fh))
-    assert len(frames) == flight.topics["/mavlink/sim/in"]
-    assert {f["type"] for f in frames} == {"ODOMETRY"}
+    # One row per frame: the states, and the simulator's counters reports (several per datagram).
+    assert len(frames) == sum(len(split_frames(r.payload) or ()) for r in flight.of(Kind.SIM_IN))
+    assert {f["type"] for f in frames} <= {"ODOMETRY", "NAMED_VALUE_INT"}
+    assert sum(f["type"] == "ODOMETRY" for f in frames) >= len(steps)
     assert "ODOMETRY.q[3]" in frames[0]
 
 

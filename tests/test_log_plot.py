@@ -4,16 +4,17 @@ Fig. 5, the mode intervals, and the helpers `fofro paper` shares."""
 from __future__ import annotations
 
 import itertools
+import json
 import math
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
+import paper_model
 import pytest
 
-from fofro_fc.modes import FlightMode
-from fofro_fc.quaternion import conjugate, multiply, normalized
+from fofro_core.modes import FlightMode
+from fofro_core.quaternion import conjugate, multiply, normalized
+from fofro_fc.recording import DEFAULT_LOG_PROFILE, LOG_PROFILES, Kind
 from logs.mcap_log import FlightLog, read_log
 from logs.plot import (
     MAX_PLOT_POINTS,
@@ -27,7 +28,6 @@ from logs.plot import (
     step_table,
     tracking_errors,
 )
-from logs.records import Kind
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -37,12 +37,9 @@ def flight(short_flight_log: Path) -> FlightLog:
     return read_log(short_flight_log)
 
 
-def test_cli_writes_the_flight_review_pngs(short_flight_log: Path, tmp_path: Path) -> None:
-    exe = shutil.which("fofro")
-    assert exe is not None
+def test_cli_writes_the_flight_review_pngs(short_flight_log: Path, tmp_path: Path, fofro) -> None:
     out = tmp_path / "plots"
-    proc = subprocess.run([exe, "log", "plot", str(short_flight_log), "--out", str(out)],
-                          capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+    proc = fofro("log", "plot", str(short_flight_log), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
     listed = [Path(line) for line in proc.stdout.split()]
@@ -54,17 +51,29 @@ def test_cli_writes_the_flight_review_pngs(short_flight_log: Path, tmp_path: Pat
 
 
 def test_paper_mission_tracking_errors_are_small(flight: FlightLog) -> None:
-    """The data behind the Fig. 5 panel: every step, errors against the smoothed references."""
+    """The data behind the Fig. 5 panel: every recorded step (50 Hz in the default profile),
+    errors against the smoothed references."""
     table = step_table(flight.records)
     assert len(table) == sum(1 for r in flight.records if r.kind == Kind.STEP)
     assert table.t_s[-1] > 5.9  # a 6-s mission
     errors = tracking_errors(table)
     offboard = (table.col("mode") == FlightMode.OFFBOARD.custom_mode) & (table.col("armed") == 1.0)
-    assert offboard.sum() > 5000
-    # Measured on a paper mission: max 3.3e-4 m and 8.6e-6 rad (the in-process paper run:
-    # 3.3e-4 m, 8.7e-6 rad).
-    assert errors.position_norm_m[offboard].max() < 2e-3
-    assert errors.attitude_rad[offboard].max() < 1e-4
+    assert offboard.sum() > 5000 // LOG_PROFILES[DEFAULT_LOG_PROFILE].step_record_every
+    # The errors are those the controller's sliding variables allow (see paper_model's
+    # first_order_bound): P_e per axis within the filtered S' (56)/(62), |q_e| within the
+    # filtered |S| (45); against a wrong reference (the raw command, a step late, another
+    # frame) the error would be off by the reference's own motion, up to tens of metres.
+    t, start = table.t_s[offboard], table.t_s[offboard][0]
+    sliding = table.sliding()[offboard]
+    bound = paper_model.first_order_bound(
+        errors.position_m[offboard], sliding[:, 3:], paper_model.C, t, start
+    )
+    assert np.all(np.abs(errors.position_m[offboard]) <= bound + 1e-9)
+    q0e_min = float(errors.quaternion[offboard, 0].min())
+    vec = np.linalg.norm(errors.quaternion[offboard, 1:], axis=1)[:, None]
+    s_norm = np.linalg.norm(sliding[:, :3], axis=1)[:, None]
+    bound = paper_model.first_order_bound(vec, s_norm / 2, paper_model.C * q0e_min / 2, t, start)
+    assert np.all(vec <= bound + 1e-9)
     np.testing.assert_allclose(
         errors.position_norm_m, np.linalg.norm(table.position() - table.position_ref(), axis=1)
     )
@@ -78,7 +87,14 @@ def test_mode_intervals_follow_the_mission(flight: FlightLog) -> None:
     labels = [i.label for i in intervals]
     assert labels[0] == "HOLD (disarmed)"
     assert "OFFBOARD" in labels
-    assert labels[-1] == "HOLD"  # the mission hands back to HOLD at its end
+    # The mission hands back to HOLD at its end (the log's mode events say so). The lean log
+    # keeps every 20th step record, so a HOLD that lasted fewer steps before the stack stopped
+    # (a loaded machine stops it sooner after the hand-back) has no step record to shade.
+    modes = [(r.step, json.loads(r.payload)) for r in flight.of(Kind.EVENT)]
+    hold_step = [step for step, e in modes if e.get("type") == "mode"][-1]
+    assert [e for _, e in modes if e.get("type") == "mode"][-1]["mode"] == "HOLD"
+    last_step = max(flight.step_times())
+    assert labels[-1] == "HOLD" or (labels[-1] == "OFFBOARD" and last_step - hold_step < 20)
     for a, b in itertools.pairwise(intervals):
         assert a.end_s == b.start_s  # contiguous, in time order
     offboard = next(i for i in intervals if i.label == "OFFBOARD")

@@ -6,28 +6,27 @@ from __future__ import annotations
 import math
 import re
 import shutil
-import subprocess
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
+import paper_model
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
-from fofro_fc import airframe
-from fofro_fc.frames import quat_ned_frd_to_enu_flu
-from logs.mcap_log import FlightLog, read_log
-from logs.plot import attitude_angle, quaternion_error, step_table
-from logs.records import Kind
-from logs.replay import replay
-from logs.whatif import CLOSED_LOOP_PNG, WHATIF_PNG, due_datagrams, sim_start
-from sim_bridge.cli import _ned_frd_from_euler_deg
+from fofro.closed_loop import sim_start
+from fofro_core import airframe
+from fofro_core.frames import quat_ned_frd_from_euler_deg, quat_ned_frd_to_enu_flu
+from fofro_core.modes import FlightMode
+from fofro_core.wire import HIL_ACTUATOR_CONTROLS
+from fofro_fc.recording import DEFAULT_LOG_PROFILE, LOG_PROFILES, Kind
+from logs.mcap_log import FlightLog, LogRecord, read_log
+from logs.plot import step_table
+from logs.replay import Output, replay
+from logs.whatif import due_datagrams
+from logs.whatif_plot import CLOSED_LOOP_PNG, WHATIF_PNG
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def fofro(*args: str, timeout: float = 90.0) -> subprocess.CompletedProcess[str]:
-    exe = shutil.which("fofro")
-    assert exe is not None, "the `fofro` console script is not on PATH (pip install -e .)"
-    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=timeout, check=False)
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +40,7 @@ def log_copy(short_flight_log: Path, tmp_path: Path) -> Path:
     return Path(shutil.copy(short_flight_log, tmp_path / short_flight_log.name))
 
 
-def test_replay_of_a_real_flight_is_bit_exact(short_flight_log: Path) -> None:
+def test_replay_of_a_real_flight_is_bit_exact(short_flight_log: Path, fofro) -> None:
     proc = fofro("log", "replay", str(short_flight_log))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "matches the log bit for bit" in proc.stdout
@@ -51,19 +50,28 @@ def test_a_perturbed_parameter_reports_the_first_divergence(flight: FlightLog) -
     result = replay(flight, {"POS_K1_Z": 25.0})  # logged: 25.49
     d = result.divergence
     assert d is not None and not result.identical
-    # Independently: the first control step whose commanded wrench differs.
-    original, replayed = step_table(flight.records), step_table(result.replayed)
-    assert np.array_equal(original.step, replayed.step)  # open loop: the same steps
-    differs = np.any(original.force() != replayed.force(), axis=1)
-    first = int(original.step[np.argmax(differs)])
-    assert differs.any() and d.step == first
-    assert d.time_s == pytest.approx(original.t_s[np.argmax(differs)])
+
+    # Independently: the first control step whose rotor commands differ (the lean log records
+    # the wrench at 50 Hz only, the actuator frame of every step).
+    def controls(records: Iterable[Output | LogRecord]) -> dict[int, tuple[int, tuple[float, ...]]]:
+        mav = mavlink.MAVLink(None)
+        return {
+            r.step: (r.time_us, tuple(mav.decode(bytearray(r.payload)).controls))
+            for r in records
+            if r.kind == Kind.SIM_OUT and HIL_ACTUATOR_CONTROLS.matches(r.payload)
+        }
+
+    original, replayed = controls(flight.records), controls(result.replayed)
+    assert original.keys() == replayed.keys()  # open loop: the same steps
+    first = min(step for step in original if original[step] != replayed[step])
+    assert d.step == first
+    assert d.time_s == pytest.approx(original[first][0] * 1e-6)
     # Named: the actuator frame to the sim (sent before the step record) or the STEP field.
     assert re.search(r"HIL_ACTUATOR_CONTROLS\.controls|STEP field (F|Omega)_", d.what), d.what
     assert "log" in d.what and "replay" in d.what  # both values are shown
 
 
-def test_what_if_writes_a_new_log_and_a_comparison_plot(log_copy: Path) -> None:
+def test_what_if_writes_a_new_log_and_a_comparison_plot(log_copy: Path, fofro) -> None:
     proc = fofro("log", "replay", str(log_copy), "--param", "POS_K1_Z=25")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = log_copy.with_name(f"{log_copy.stem}-whatif")  # the default: next to the log
@@ -96,18 +104,19 @@ def test_what_if_writes_a_new_log_and_a_comparison_plot(log_copy: Path) -> None:
 
 
 def test_closed_loop_with_unchanged_parameters_flies_the_same_trajectory(
-    short_flight_log: Path, tmp_path: Path
+    short_flight_log: Path, tmp_path: Path, fofro
 ) -> None:
     out = tmp_path / "closed"
-    proc = fofro("log", "replay", str(short_flight_log), "--closed-loop", "--out", str(out), timeout=120)
+    proc = fofro("log", "replay", str(short_flight_log), "--closed-loop", "--out", str(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "--scenario paper" in proc.stdout  # the paper mission starts at rest at the origin
     pos = re.search(r"position difference: RMS ([\d.e+-]+) m, max ([\d.e+-]+) m", proc.stdout)
     att = re.search(r"attitude difference: RMS ([\d.e+-]+) rad, max ([\d.e+-]+) rad", proc.stdout)
     assert pos and att, proc.stdout
-    # Step-exact command delivery makes the flight repeat; measured 0 m and 1e-16 rad.
-    assert float(pos.group(2)) < 1e-3
-    assert float(att.group(2)) < 1e-3
+    # Step-exact command delivery makes the flight repeat bit for bit (below); the attitude
+    # figure is the angle of Q⁻¹⊗Q for equal Q, zero up to the round-off of that product.
+    assert float(pos.group(2)) == 0.0
+    assert float(att.group(2)) <= 1e-15
     assert (out / CLOSED_LOOP_PNG).read_bytes()[:8] == PNG_MAGIC
     n_datagrams = len(due_datagrams(read_log(short_flight_log)))
     assert f"{n_datagrams} of {n_datagrams} sent" in proc.stdout
@@ -119,8 +128,7 @@ def test_closed_loop_with_unchanged_parameters_flies_the_same_trajectory(
     assert table.t_s[-1] >= original.t_s[-1]
     n = len(original)
     assert np.array_equal(table.step[:n], original.step)
-    assert np.abs(table.position()[:n] - original.position()).max() < 1e-3
-    assert attitude_angle(quaternion_error(table.attitude()[:n], original.attitude())).max() < 1e-3
+    assert np.array_equal(table.values[:n], original.values)  # every logged quantity of every step
     assert new.metadata["parameters"] == read_log(short_flight_log).metadata["parameters"]
 
 
@@ -137,7 +145,7 @@ def test_datagrams_are_due_at_the_state_of_their_step(flight: FlightLog) -> None
 @pytest.mark.parametrize("euler", [(0.0, 0.0, 90.0), (10.0, -20.0, 30.0), (0.0, 89.0, 45.0)])
 def test_sim_start_rule(euler: tuple[float, float, float]) -> None:
     af = airframe.paper()
-    q = quat_ned_frd_to_enu_flu(_ned_frd_from_euler_deg(*euler))
+    q = quat_ned_frd_to_enu_flu(quat_ned_frd_from_euler_deg(*euler))
     at_origin = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
     if euler == (0.0, 0.0, 90.0):  # level, nose east: the paper's initial condition
         assert sim_start(at_origin, af).scenario == "paper"
@@ -147,7 +155,7 @@ def test_sim_start_rule(euler: tuple[float, float, float]) -> None:
     args = dict(zip(start.args[::2], start.args[1::2]))
     assert [float(v) for v in args["--init-ned"].split(",")] == [4.0, 3.0, -12.0]  # NED = (Y, X, -Z)
     back = quat_ned_frd_to_enu_flu(
-        _ned_frd_from_euler_deg(*(float(v) for v in args["--init-euler"].split(",")))
+        quat_ned_frd_from_euler_deg(*(float(v) for v in args["--init-euler"].split(",")))
     )
     assert min(np.abs(np.subtract(back, q)).max(), np.abs(np.add(back, q)).max()) < 1e-9
     moving = (3.0, 4.0, 12.0, 1.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
@@ -167,23 +175,34 @@ def test_sim_start_on_the_ground() -> None:
 
 
 def test_closed_loop_needs_a_gcs_command_stream(flight: FlightLog, tmp_path: Path) -> None:
-    from fofro_fc.cliutil import CliError
-    from logs.whatif import closed_loop
+    from fofro.closed_loop import closed_loop
+    from fofro_core.cliutil import CliError
 
     silent = FlightLog(flight.path, flight.metadata, [r for r in flight.records if r.kind != Kind.GCS_IN])
     with pytest.raises(CliError, match="no GCS command stream"):
         closed_loop(silent, {}, tmp_path)
 
 
-def test_closed_loop_flies_with_the_changed_parameter(short_flight_log: Path, tmp_path: Path) -> None:
+def test_closed_loop_flies_with_the_changed_parameter(short_flight_log: Path, tmp_path: Path, fofro) -> None:
     out = tmp_path / "k1z"
     proc = fofro("log", "replay", str(short_flight_log), "--closed-loop", "--param", "POS_K1_Z=25",
-                 "--out", str(out), timeout=120)  # fmt: skip
+                 "--out", str(out))  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "POS_K1_Z 25.0\n" in (out / "params.txt").read_text()
     new = read_log(out / f"{short_flight_log.stem}-closedloop.mcap")
     assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]
     pos = re.search(r"position difference: RMS ([\d.e+-]+) m, max ([\d.e+-]+) m", proc.stdout)
     assert pos, proc.stdout
-    # A 2 % change of one gain: a different flight, but one that stays on track (tens of µm).
-    assert 0.0 < float(pos.group(2)) < 1e-2
+    # A 2 % change of one gain: a different flight, yet one on track, its position error the
+    # first-order filter of its own S' (56)/(62) through the OFFBOARD part of the mission.
+    original, changed = step_table(read_log(short_flight_log).records), step_table(new.records)
+    n = len(original)
+    assert np.array_equal(changed.col("mode")[:n], original.col("mode"))
+    apart = np.linalg.norm(changed.position()[:n] - original.position(), axis=1)
+    assert apart.max() > 0.0
+    offboard = changed.col("mode")[:n] == FlightMode.OFFBOARD.custom_mode
+    assert offboard.sum() >= 5000 // LOG_PROFILES[DEFAULT_LOG_PROFILE].step_record_every
+    t = changed.t_s[:n][offboard]
+    p_e = (changed.position() - changed.position_ref())[:n][offboard]
+    s_prime = changed.sliding()[:n][offboard][:, 3:]
+    assert np.all(np.abs(p_e) <= paper_model.first_order_bound(p_e, s_prime, paper_model.C, t, t[0]) + 1e-9)

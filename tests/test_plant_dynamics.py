@@ -5,31 +5,22 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import paper_model
 import pytest
+from paper_model import wrench_eq3_eq4
+from scipy.integrate import solve_ivp
 
-from fofro_fc import airframe
+from fofro_core import airframe
+from fofro_core.constants import DT_S
+from fofro_core.disturbances import Disturbances
+from fofro_core.quaternion import euler123_to_quat, rotate, rotate_inverse, to_dcm
 from fofro_fc.allocation import PairwiseOptimalAllocator
-from fofro_fc.quaternion import euler123_to_quat, rotate, rotate_inverse, to_dcm
-from sim_bridge.plant import STATE_SIZE, Disturbances, RigidBodyPlant, initial_state
+from sim_bridge.plant import STATE_SIZE, RigidBodyPlant, initial_state
 
 AF = airframe.paper()
 J = np.array(AF.inertia_kgm2)
 JINV = np.linalg.inv(J)
 OFF = (0.0,) * 12
-
-
-def wrench_eq3_eq4(omega, ct, cm, l1, l2) -> np.ndarray:
-    """Eqs. (3), (4) with (17), as printed (1-based rotor numbers)."""
-    F = {i + 1: ct * omega[i] ** 2 for i in range(12)}
-    tau = {i + 1: cm * omega[i] ** 2 for i in range(12)}
-    return np.array([
-        -(F[1] - F[3] + F[5] - F[7]),
-        -(F[2] - F[4] + F[6] - F[8]),
-        -(F[9] + F[10] - F[11] - F[12]),
-        tau[1] - tau[3] - tau[5] + tau[7] + (F[2] - F[4]) * l1 - (F[6] - F[8]) * l2,
-        -tau[2] + tau[4] + tau[6] - tau[8] - (F[1] - F[3]) * l1 + (F[5] - F[7]) * l2,
-        tau[9] - tau[10] - tau[11] + tau[12],
-    ])  # fmt: skip
 
 
 def test_initial_state_layout():
@@ -66,12 +57,12 @@ def test_plant_uses_its_own_airframe_copy():
 
 
 def test_free_fall_is_half_g_t_squared():
-    plant = RigidBodyPlant(AF, initial_state((1.0, -2.0, 100.0)), Disturbances.none(), dt_s=0.001)
+    plant = RigidBodyPlant(AF, initial_state((1.0, -2.0, 100.0)), Disturbances.none(), dt_s=DT_S)
     g = AF.gravity_mps2
     for k in range(1, 3001):
         s = plant.step(OFF)
         if k % 500 == 0:
-            t = k * 0.001
+            t = k * DT_S
             # RK4 is exact for this quadratic; what is left is round-off over k steps.
             assert s[2] == pytest.approx(100.0 - 0.5 * g * t * t, abs=1e-10)
             assert s[5] == pytest.approx(-g * t, abs=1e-11)
@@ -118,9 +109,19 @@ def test_torque_free_rotation_conserves_momentum_and_energy():
     assert worst_h < 1e-10 * np.linalg.norm(h0), worst_h
     assert worst_e < 1e-10 * e0, worst_e
     assert worst_n < 1e-14
-    # And the motion is not trivial: ω really tumbles (J is non-diagonal and ω is off-axis).
+    # And the motion is Euler's: against an independent integration of (14)-(16) (scipy's
+    # DOP853 at 1e-13 on tests/paper_model.py's derivative), within RK4's a-priori error bound
+    # over 10 s, (|ω| h)⁴·|ω|·T ≈ 1e-9 rad/s. ω really tumbles (J is non-diagonal and ω is
+    # off-axis), so a wrong gyroscopic term or inertia shows up here at once.
     omegas = np.array(omegas)
-    assert np.ptp(omegas, axis=0).min() > 0.3  # measured 0.45 rad/s on the least-varying axis
+    t = np.arange(1, len(omegas) + 1) * 0.001
+    x0 = np.array([0.0] * 6 + list(q0) + list(omega0))
+    reference = solve_ivp(lambda tt, x: paper_model.derivative(tt, x, np.zeros(6), False), (0.0, t[-1]), x0,
+                          method="DOP853", rtol=1e-13, atol=1e-13, t_eval=t)  # fmt: skip
+    w_max = np.linalg.norm(omegas, axis=1).max()
+    np.testing.assert_allclose(
+        omegas, reference.y[10:13].T, rtol=0, atol=(w_max * 0.001) ** 4 * w_max * t[-1]
+    )
 
 
 def test_quaternion_stays_unit_while_driven():

@@ -1,4 +1,4 @@
-"""Quaternion algebra (fofro_fc.quaternion) against eq. (1), (63) and scipy.
+"""Quaternion algebra (fofro_core.quaternion) against eq. (1), (63) and scipy.
 
 scipy's Rotation is scalar-last ``(x, y, z, w)``; the project is scalar-first (DESIGN.md), so
 every comparison below reorders explicitly.
@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from fofro_fc import quaternion as qt
+from fofro_core import quaternion as qt
 
 angles = st.floats(-4.0 * math.pi, 4.0 * math.pi, allow_nan=False, allow_infinity=False)
 components = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
+from fofro_core.constants import DT_S
+from fofro_core.quaternion import axis_angle, conjugate, euler123_to_quat, multiply
 from fofro_fc import paper
-from fofro_fc.quaternion import axis_angle, conjugate, euler123_to_quat, multiply
 from fofro_fc.reference import (
     EulerReferenceGenerator,
     Prefilter,
@@ -21,7 +22,7 @@ from fofro_fc.reference import (
     prefilter_matrices,
 )
 
-DT = 0.001
+DT = DT_S
 CASES = [(3, 1.0), (3, 0.3), (4, 1.0), (5, 2.0), (6, 0.5), (8, 3.0)]
 
 
@@ -279,17 +280,17 @@ def test_euler_reference_generator_is_prefilter_then_eq68_70():
 def test_paper_reference_values():
     """Section VI settings: p = 3, f_c = 1 Hz. After the 5-s jump the ramp X = 5t lags by 3τ."""
     gen = EulerReferenceGenerator((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), paper.PREFILTER_ORDER,
-                                  paper.PREFILTER_CUTOFF_HZ, paper.DT_S)  # fmt: skip
+                                  paper.PREFILTER_CUTOFF_HZ, DT_S)  # fmt: skip
     refs = []
     for k in range(12001):
-        t = k * paper.DT_S
+        t = k * DT_S
         refs.append(gen.step(paper.position_command_enu_m(t), paper.euler_command_rad(t)))
     tau = 1.0 / (2.0 * math.pi)
     # At t = 5 s, Z has settled on 20 m (5 s ≫ 3τ) and θ on π/2.
     assert refs[5000].pos_enu_m[2] == pytest.approx(20.0, abs=1e-3)
     # At 12 s the X ramp 5t lags by 3τ (ramp error of 1/(τs+1)^3) plus dt/2 (the command is
     # sampled and held over each step), velocity 5 m/s.
-    assert refs[12000].pos_enu_m[0] == pytest.approx(60.0 - 5.0 * (3.0 * tau + 0.5 * paper.DT_S), abs=1e-6)
+    assert refs[12000].pos_enu_m[0] == pytest.approx(60.0 - 5.0 * (3.0 * tau + 0.5 * DT_S), abs=1e-6)
     assert refs[12000].vel_enu_mps[0] == pytest.approx(5.0, abs=1e-4)
     # Pitched to 90°, yawing at π/4 rad/s about body z: ω_d → (0, 0, π/4).
     np.testing.assert_allclose(refs[12000].omega_d_radps, (0.0, 0.0, 0.25 * math.pi), atol=1e-4)

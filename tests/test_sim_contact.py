@@ -8,10 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fofro_fc import airframe
-from fofro_fc.quaternion import Quat, euler123_to_quat, normalized, to_dcm
+from fofro_core import airframe
+from fofro_core.disturbances import Disturbances
+from fofro_core.quaternion import Quat, euler123_to_quat, normalized, to_dcm
 from sim_bridge.contact import ContactModel
-from sim_bridge.plant import Disturbances, RigidBodyPlant, initial_state
+from sim_bridge.plant import RigidBodyPlant, initial_state
 
 AF = airframe.paper()
 CONTACT = ContactModel.for_airframe(AF)
@@ -114,9 +115,13 @@ quaternions = (
 def test_contact_never_adds_energy_nor_lets_the_hull_through(q, height, vel, omega) -> None:
     plant = _plant(CONTACT.resting_height_m(q) + REST_DEPTH + height, q, vel=vel, omega=omega)
     energy = _energy(plant.state)
+    # The contact is dissipative; a step may gain energy only by RK4's local error, at most
+    # (ω_n h)⁵/120 of the energy in play for the stiffest mode, ω_n = √(4k/m) = 70 rad/s.
+    omega_n = math.sqrt(4.0 * CONTACT.stiffness_npm / AF.mass_kg)
+    local_error = (omega_n * 0.001) ** 5 / 120.0
     for _ in range(1500):
         s = plant.step(OFF)
         e = _energy(s)
-        assert e <= energy + 1e-6  # dissipative, up to RK4's error (measured ≤ 1e-13 J)
+        assert e <= energy + local_error * max(abs(energy), AF.mass_kg * AF.gravity_mps2 * 2.0)
         energy = e
         assert _lowest(s) > -0.10

@@ -1,0 +1,1 @@
+"""One module per ``fofro`` subcommand group; each has ``register(subparsers)``."""
