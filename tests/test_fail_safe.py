@@ -198,7 +198,12 @@ def test_exception_in_a_control_step_answers_it_with_zero_rotors_and_disarms(
     )
     monkeypatch.setenv("FOFRO_TEST_CONTROL_FAULT", str(fault))
     gcs_port = free_udp_port()
-    stack = Stack(speed="max", gcs_outputs=(f"127.0.0.1:{gcs_port}",), log_dir=str(log_dir)).start()
+    stack = Stack(
+        speed="max",
+        gcs_outputs=(f"127.0.0.1:{gcs_port}",),
+        log_dir=str(log_dir),
+        extra_sim_args=("--duplicate", "on"),
+    ).start()
     try:
         with GroundClient.connect(f"udpin:127.0.0.1:{gcs_port}", heartbeat_timeout_s=20.0) as client:
             client.wait_until(lambda t: t.position_ned_m is not None, 10.0, what="first state")
@@ -226,11 +231,19 @@ def test_exception_in_a_control_step_answers_it_with_zero_rotors_and_disarms(
     log = read_log(path)
     (fault_event,) = [r for r in log.records if r.kind == Kind.EVENT and b'"control_fault"' in r.payload]
     assert "RuntimeError: injected controller fault" in json.loads(fault_event.payload)["traceback"]
-    (answer,) = [r for r in log.records if r.kind == Kind.SIM_OUT and r.step == fault_event.step]
-    fields = HIL_ACTUATOR_CONTROLS.unpack(answer.payload)
-    assert fields is not None
-    assert fields[0] == fault_event.time_us  # the failed step's own state time
-    assert all(c == 0.0 for c in fields[2:18]) and fields[18] == 0  # rotors stopped, disarmed
+    # The sim sends every state twice (--duplicate on): the failed step's state is answered,
+    # and its copy is answered again, both times with stopped rotors and disarmed, never with
+    # the previous step's frame. (Records are tagged with the step that consumes them, so an
+    # answer is found by the state time it carries.)
+    answers = [
+        fields
+        for r in log.records
+        if r.kind == Kind.SIM_OUT and (fields := HIL_ACTUATOR_CONTROLS.unpack(r.payload)) is not None
+    ]
+    to_failed_step = [fields for fields in answers if fields[0] == fault_event.time_us]
+    assert len(to_failed_step) >= 2, to_failed_step
+    for fields in to_failed_step:
+        assert all(c == 0.0 for c in fields[2:18]) and fields[18] == 0  # rotors stopped, disarmed
 
 
 class _BrokenPipe:
