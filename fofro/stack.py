@@ -18,6 +18,7 @@ that started the child ends: start stacks from a thread that lives as long as th
 from __future__ import annotations
 
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -43,11 +44,37 @@ def exit_with_parent() -> None:
         signal_on_parent_death(signal.SIGKILL, int(value))
 
 
+# Ports for children to bind come from below Linux's default ephemeral range (32768-60999):
+# the kernel gives every socket bound to port 0, and every client socket, a port from that
+# range, so none of them can take a port between our check and the child's bind, as one did
+# under load when these came from port 0 themselves. And one process never hands out a port
+# twice. The start is random, so that processes handing out ports at once rarely meet.
+_CHILD_PORTS = range(20000, 32768)
+_handed_out: set[int] = set()
+_rng = random.Random()
+
+
+def free_port(kind: socket.SocketKind = socket.SOCK_DGRAM) -> int:
+    """A port on loopback, free a moment ago, for a child process to bind: UDP by default,
+    TCP with ``socket.SOCK_STREAM``."""
+    start = _rng.randrange(len(_CHILD_PORTS))
+    for i in range(len(_CHILD_PORTS)):
+        port = _CHILD_PORTS[(start + i) % len(_CHILD_PORTS)]
+        if port in _handed_out:
+            continue
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind((LOCALHOST, port))
+            except OSError:
+                continue
+        _handed_out.add(port)
+        return port
+    raise RuntimeError(f"no free port left in {_CHILD_PORTS.start}-{_CHILD_PORTS.stop - 1} on {LOCALHOST}")
+
+
 def free_udp_port() -> int:
-    """A UDP port on loopback that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind((LOCALHOST, 0))
-        return s.getsockname()[1]
+    """A UDP port on loopback for a child process to bind (see :func:`free_port`)."""
+    return free_port(socket.SOCK_DGRAM)
 
 
 def _fofro(*args: str) -> list[str]:

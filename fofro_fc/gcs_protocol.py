@@ -103,7 +103,7 @@ class GcsProtocol:
 
     # -- targets -----------------------------------------------------------------------------
 
-    def _limits(self) -> Limits:
+    def target_limits(self) -> Limits:
         p, airframe = self.params, self.fc.airframe
         return Limits(
             p["TGT_MAX_DIST"],
@@ -122,7 +122,7 @@ class GcsProtocol:
             self.out.refuse("position target", TargetError("no vehicle state yet"))
             return
         try:
-            target = position_target(msg, state, self._limits())
+            target = position_target(msg, state, self.target_limits())
         except TargetError as exc:
             self.out.refuse("position target", exc)
             return
@@ -130,7 +130,7 @@ class GcsProtocol:
 
     def _on_attitude_target(self, msg: Message, addr: Address) -> None:
         try:
-            target = attitude_target(msg, self._limits())
+            target = attitude_target(msg, self.target_limits())
         except TargetError as exc:
             self.out.refuse("attitude target", exc)
             return

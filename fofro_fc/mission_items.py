@@ -27,6 +27,7 @@ from typing import Any
 
 from fofro_core import frames
 from fofro_core.quaternion import Vec3
+from fofro_fc.setpoints import below_ground
 
 # MAV_FRAME
 FRAME_GLOBAL = 0
@@ -284,11 +285,14 @@ TIMED_COMMANDS = NAVIGATION_COMMANDS | {NAV_DELAY, CONDITION_YAW}
 
 @dataclass(frozen=True)
 class PlanLimits:
-    """What the vehicle can fly, for the checks: its origin and the TGT_* limits."""
+    """What the vehicle can fly, for the checks: its origin, the TGT_* limits, and the ground
+    once the vehicle knows it (as in :class:`fofro_fc.setpoints.Limits`)."""
 
     origin: tuple[float, float, float]
     max_distance_m: float
     max_speed_mps: float
+    rest_height_m: float | None = None
+    ground_depth_m: float = 0.0
 
 
 def check_item(item: MissionItem, mission_type: MissionType, count: int, limits: PlanLimits) -> None:
@@ -355,6 +359,10 @@ def _check_position(
             INVALID_PARAM5_X,
             f"position is {distance:.0f} m from the origin, beyond TGT_MAX_DIST {limits.max_distance_m:g} m",
         )
+    if z_used:
+        why = below_ground(-down, limits.rest_height_m, limits.ground_depth_m)
+        if why is not None:
+            raise refuse(INVALID_PARAM7, why)
 
 
 def check_plan(items: Sequence[MissionItem], mission_type: MissionType, limits: PlanLimits) -> None:

@@ -21,6 +21,7 @@ from fofro_fc.mission_protocol import MissionProtocol, MissionStore
 from fofro_fc.navigator import MissionNavigator
 from fofro_fc.params import Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
+from fofro_fc.setpoints import Limits
 
 M = mavlink
 NO_ITEMS = 0xFFFF  # MISSION_CURRENT.total when there is no mission
@@ -31,12 +32,14 @@ class Missions:
     """Store, protocol, navigator and fence for one vehicle.
 
     Args:
-        params: the live parameters (TGT_* limits for the checks, speeds for the navigator).
+        params: the live parameters (speeds for the navigator).
         reference: the reference generator the navigator drives.
         origin: the FC's geodetic origin (lat, lon, alt AMSL).
         send: one message to one ground station; ``broadcast``: to all of them.
         notify: STATUSTEXT; ``refusal``: a counted, rate-limited refusal text.
         mode: the vehicle's current mode, for MISSION_CURRENT.mission_mode.
+        target_limits: the limits targets are checked against, the ground among them; items
+            are checked against the same.
     """
 
     def __init__(
@@ -49,12 +52,13 @@ class Missions:
         notify: Callable[[int, str], None],
         refusal: Callable[[str], None],
         mode: Callable[[], FlightMode],
+        target_limits: Callable[[], Limits],
     ) -> None:
-        self.params = params
         self.origin = origin
         self._broadcast = broadcast
         self._mode = mode
         self.on_mission_replaced: Callable[[], None] = lambda: None
+        self.target_limits = target_limits
         self.store = MissionStore()
         self.navigator = MissionNavigator(params, reference, origin, self._reached, self._current_changed)
         self.fence = Fence()
@@ -65,8 +69,8 @@ class Missions:
         self.store.current_seq = lambda: self.navigator.current
 
     def limits(self) -> PlanLimits:
-        p = self.params
-        return PlanLimits(self.origin, p["TGT_MAX_DIST"], p["TGT_MAX_VEL"])
+        t = self.target_limits()
+        return PlanLimits(self.origin, t.max_distance_m, t.max_speed_mps, t.rest_height_m, t.ground_depth_m)
 
     def _check(self, mission_type: MissionType, items: Sequence[MissionItem]) -> None:
         check_plan(items, mission_type, self.limits())

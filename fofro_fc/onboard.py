@@ -167,6 +167,7 @@ class Onboard:
         self.missions = Missions(
             params, self.reference, config.origin, self.gcs_out.send, self.gcs_out.broadcast,
             self.gcs_out.statustext, self.gcs_out.refusal, lambda: self.commander.mode,
+            lambda: self.protocol.target_limits(),
         )  # fmt: skip
         self.commander = Commander(params, self.reference, self.gcs_out.statustext, self.missions)
         self.missions.on_mission_replaced = self.commander.on_mission_replaced

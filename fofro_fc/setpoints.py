@@ -105,15 +105,23 @@ def _bounded(name: str, v: Vec3, limit: float, unit: str) -> Vec3:
     return v
 
 
+def below_ground(up_m: float, rest_height_m: float | None, ground_depth_m: float) -> str | None:
+    """Why a position at height ``up_m`` (ENU Z, m) is below the ground, or None if it is not
+    (or no ground is known); see :class:`Limits`. Named in NED, the frame of the messages."""
+    if rest_height_m is None or up_m >= rest_height_m - ground_depth_m:
+        return None
+    return (
+        f"position z = {-up_m:.4g} m (NED) is below the ground: the vehicle rested at "
+        f"z = {-rest_height_m:.3g} m, and no target may be more than {ground_depth_m:.3g} m "
+        "(L1 + L2) lower"
+    )
+
+
 def _above_ground(p: Vec3, limits: Limits) -> Vec3:
-    rest = limits.rest_height_m
-    if rest is not None and p[2] < rest - limits.ground_depth_m:
-        # Named in NED, the frame of the message (a BODY_FRD target as its absolute position).
-        raise TargetError(
-            f"position z = {-p[2]:.4g} m (NED) is below the ground: the vehicle rested at "
-            f"z = {-rest:.3g} m, and no target may be more than {limits.ground_depth_m:.3g} m "
-            "(L1 + L2) lower"
-        )
+    # A BODY_FRD target is checked as its absolute position.
+    why = below_ground(p[2], limits.rest_height_m, limits.ground_depth_m)
+    if why is not None:
+        raise TargetError(why)
     return p
 
 

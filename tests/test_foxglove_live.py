@@ -30,7 +30,7 @@ from mcap.reader import make_reader
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-from fofro.stack import Stack, free_udp_port
+from fofro.stack import Stack, free_port, free_udp_port
 from ground.client import GroundClient
 from logs.foxglove_view import CHANNELS, PERIOD_STEPS
 
@@ -38,12 +38,6 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 _MESSAGE_DATA = 0x01
 _HEADER = struct.Struct("<BIQ")  # opcode, subscription id, log time (ns)
 POSE_PERIOD_NS = PERIOD_STEPS * 1_000_000  # one pose per 20 control steps of 1 ms
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class FoxgloveClient:
@@ -122,7 +116,7 @@ def _assert_contiguous(times_ns: list[int]) -> None:
 
 
 def test_sitl_without_a_log_serves_foxglove_and_writes_no_file(tmp_path: Path, fofro) -> None:
-    port = free_tcp_port()
+    port = free_port(socket.SOCK_STREAM)
     proc = fofro.popen(
         "sitl", "--speed", "max", "--no-log", "--foxglove", str(port),
         "--sim-port", str(free_udp_port()), "--gcs-bind-port", str(free_udp_port()),
@@ -176,7 +170,7 @@ def _mcap_messages(path: Path, topics: Sequence[str]) -> list[tuple[str, int, by
 
 
 def test_live_messages_are_the_logs_messages(tmp_path: Path) -> None:
-    port = free_tcp_port()
+    port = free_port(socket.SOCK_STREAM)
     gcs_port = free_udp_port()
     stack = Stack(
         speed="max",
@@ -207,7 +201,7 @@ def test_live_messages_are_the_logs_messages(tmp_path: Path) -> None:
 
 
 def test_log_play_streams_the_logs_foxglove_messages(short_flight_log: Path, fofro) -> None:
-    port = free_tcp_port()
+    port = free_port(socket.SOCK_STREAM)
     topics = ["/vehicle/pose", "/vehicle/model", "/log"]
     proc = fofro.popen(
         "log", "play", str(short_flight_log), "--foxglove", str(port), "--speed", "20",
@@ -261,7 +255,7 @@ def test_the_server_speaks_foxglove_sdk_v1_only() -> None:
 
     from logs.foxglove_live import FoxgloveLive
 
-    live = FoxgloveLive(free_tcp_port())
+    live = FoxgloveLive(free_port(socket.SOCK_STREAM))
     try:
         with pytest.raises(InvalidStatus), connect(live.url, subprotocols=["foxglove.websocket.v1"]):
             pass

@@ -22,6 +22,8 @@ from typing import Any
 
 import pytest
 
+from fofro.stack import free_port
+
 with warnings.catch_warnings():  # "the 'mavsdk' package has been renamed to 'mavsdk-grpc'"
     warnings.simplefilter("ignore", FutureWarning)
     from mavsdk import System
@@ -34,12 +36,6 @@ pytestmark = pytest.mark.timeout(300)
 ALTITUDE_M = 5.0
 TOLERANCE_M = 0.1
 STEP_TIMEOUT_S = 60.0  # per step, wall time: a hung peer, not a slow one
-
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _start_server(udp_port: int, grpc_port: int, log: Path) -> subprocess.Popen[bytes]:
@@ -146,7 +142,7 @@ async def _fly(grpc_port: int, texts: list[str]) -> dict[str, object]:
 def run_with_mavsdk(gcs_port: int, log_dir: Path, flight, timeout_s: float) -> Any:
     """Run ``flight(grpc_port, texts)`` against a fresh ``mavsdk_server`` on ``gcs_port``; on a
     failure print the vehicle's STATUSTEXTs and the server's log; stop the server by PID."""
-    grpc_port = _free_tcp_port()
+    grpc_port = free_port(socket.SOCK_STREAM)
     log = log_dir / "mavsdk_server.log"
     server = _start_server(gcs_port, grpc_port, log)
     texts: list[str] = []

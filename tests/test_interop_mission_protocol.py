@@ -176,3 +176,18 @@ def test_set_current_by_message_and_by_command(gcs):
     gcs.send(D.MAVLink_command_long_message(1, 1, D.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 5, 0, 0, 0, 0, 0, 0))
     ack = gcs.wait(of("COMMAND_ACK", command=D.MAV_CMD_DO_SET_MISSION_CURRENT), ANSWER_S)
     assert ack is not None and ack[1].result == D.MAV_RESULT_DENIED
+
+
+def test_an_item_below_the_ground_is_refused_once_the_vehicle_knows_the_ground(gcs):
+    """Before: mission items were checked against the target limits but not the ground, so a
+    waypoint 5 m below home uploaded, and the vehicle slid along the ground towards it."""
+    # The land detector's dwell (1 s of vehicle time at rest) tells the FC where the ground is.
+    assert gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 1500, 30.0)
+    assert upload(gcs, [item(0), item(1), item(2)]).type == mi.ACCEPTED
+    gcs.drain()
+    ack = upload(gcs, [item(0, z=2.0), item(1, z=-5.0)])  # relative altitude: 5 m below home
+    assert ack.type == mi.INVALID_PARAM7
+    words = "mission item 1 (NAV_WAYPOINT): position z = 5 m (NED) is below the ground"
+    assert any(words in t for t in texts(gcs)), texts(gcs)
+    assert stored_count(gcs) == 3
+    assert upload(gcs, [item(0, z=0.0), item(1, z=2.0)]).type == mi.ACCEPTED  # at home height: fine
