@@ -121,7 +121,8 @@ def _paced(records: list[LogRecord], target: Address | None, live: FoxgloveLive 
                 while (wait := due - time.monotonic()) > 0:
                     time.sleep(min(wait, MAX_SLEEP_S))
                 if rec.kind != Kind.GCS_OUT:
-                    live.write(rec.kind, rec.step, rec.time_us, rec.payload)  # type: ignore[union-attr]
+                    if live is not None:  # always, by the selection in play()
+                        live.write(rec.kind, rec.step, rec.time_us, rec.payload)
                 elif target is not None:
                     try:
                         sock.sendto(datagram(rec), target)

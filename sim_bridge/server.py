@@ -36,6 +36,9 @@ The counters go to the FC too, once a second of wall time and at the end, so tha
 log holds them.
 
 Anything that arrives on the socket is counted and never stops the loop.
+
+(The module is a little over 400 lines: it is the one loop that paces, answers and counts;
+the session, resend policy, sensing and period statistics are in modules of their own.)
 """
 
 from __future__ import annotations

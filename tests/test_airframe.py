@@ -279,7 +279,7 @@ def test_bad_toml_files(tmp_path):
 def test_airframe_is_immutable():
     af = airframe.paper()
     with pytest.raises(AttributeError):
-        af.mass_kg = 1.0  # type: ignore[misc]
+        af.mass_kg = 1.0  # type: ignore[misc]  # the frozen dataclass's refusal is what is tested
 
 
 # ---------------------------------------------------------------- rotor limits and lag (issue 10)

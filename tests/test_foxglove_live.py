@@ -49,7 +49,15 @@ class FoxgloveClient:
         while True:  # the server starts with the logger process, a moment after the FC
             try:
                 self.ws: ClientConnection = self._exit.enter_context(
-                    connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=5)
+                    connect(
+                        f"ws://127.0.0.1:{port}",
+                        subprotocols=[SUBPROTOCOL],
+                        open_timeout=5,
+                        # A client that has stopped reading has a full queue, so it cannot see
+                        # the server's close frame: give up on the closing handshake after 1 s
+                        # (websockets' default, 10 s, cost 20 s per test).
+                        close_timeout=1,
+                    )
                 )
                 break
             except OSError:

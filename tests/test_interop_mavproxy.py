@@ -104,7 +104,7 @@ class MavProxy:
         if proc.poll() is None:
             try:
                 proc.send_signal(15)
-                proc.stdin.close()  # type: ignore[union-attr]
+                proc.stdin.close()  # type: ignore[union-attr]  # started with stdin=PIPE
             except (BrokenPipeError, OSError):
                 pass
             try:

@@ -96,7 +96,7 @@ def test_requests_are_resent_at_the_spec_timeouts_and_the_upload_cancelled(gcs):
     assert again is not None and again[0] - first[0] >= FIRST_ITEM_TIMEOUT_S - EPSILON_S
     assert first[0] - t_count < ANSWER_S
     gcs.send(item(0))
-    times = [gcs.wait(request(1), ANSWER_S)[0]]  # type: ignore[index]
+    times = [gcs.wait(request(1), ANSWER_S)[0]]  # type: ignore[index]  # None fails the test here
     while (
         got := gcs.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), ANSWER_S)
     ) is not None:

@@ -97,7 +97,7 @@ class Qgc:
             count, timeout = got[1].param_count, PARAM_NEXT_S
             values[got[1].param_index] = got[1]
         self.attempts["parameters"] = 1
-        return {m.param_id: m.param_value for m in values.values()}  # type: ignore[attr-defined]
+        return {m.param_id: m.param_value for m in values.values()}  # type: ignore[attr-defined]  # PARAM_VALUE fields
 
     def plan(self, mission_type: int) -> list[object]:
         gcs, name = self.gcs, f"plan {mission_type}"

@@ -80,7 +80,7 @@ def _stream(steps: int) -> list[tuple[int, int, int, bytes]]:
 
 
 def _write(path: Path, stream: list[tuple[int, int, int, bytes]], **options: object) -> McapLogWriter:
-    writer = McapLogWriter(path, **options)  # type: ignore[arg-type]
+    writer = McapLogWriter(path, **options)  # type: ignore[arg-type]  # each test passes the writer's own keywords
     for i, record in enumerate(stream):
         writer.write(*record)
         if i % 3000 == 0:

@@ -194,12 +194,13 @@ def test_bad_destination_is_one_line(
 
 
 def test_ctrl_c_stops_cleanly(short_flight_log: Path, fofro) -> None:
-    """SIGINT while playing (at 1×, the 6-s log is still going): exit 130 and a count of the
-    frames sent that matches what arrived."""
+    """SIGINT while playing: exit 130 and a count of the frames sent that matches what
+    arrived. At 0.1× the 6-s log plays for a minute, so that a loaded machine that delays this
+    test after the first frame cannot let the play finish first (at 1× it once did)."""
     rx = Receiver()
     try:
         proc = fofro.popen(
-            "log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}",
+            "log", "play", str(short_flight_log), "--to", f"udpout:127.0.0.1:{rx.port}", "--speed", "0.1",
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         rx.wait_for(1)  # playing

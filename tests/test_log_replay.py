@@ -88,7 +88,7 @@ def test_what_if_writes_a_new_log_and_a_comparison_plot(log_copy: Path, fofro) -
     new = read_log(new_path)
     assert new.truncated is None
     assert new.metadata["overrides"] == {"POS_K1_Z": 25.0}
-    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]
+    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]  # metadata is JSON
     assert new.metadata["replay_of"] == str(log_copy)
     original = read_log(log_copy)
     assert new.metadata["airframe"] == original.metadata["airframe"]
@@ -190,7 +190,7 @@ def test_closed_loop_flies_with_the_changed_parameter(short_flight_log: Path, tm
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "POS_K1_Z 25.0\n" in (out / "params.txt").read_text()
     new = read_log(out / f"{short_flight_log.stem}-closedloop.mcap")
-    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]
+    assert new.metadata["parameters"]["POS_K1_Z"] == 25.0  # type: ignore[index]  # metadata is JSON
     pos = re.search(r"position difference: RMS ([\d.e+-]+) m, max ([\d.e+-]+) m", proc.stdout)
     assert pos, proc.stdout
     # A 2 % change of one gain: a different flight, yet one on track, its position error the

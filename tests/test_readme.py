@@ -116,7 +116,7 @@ def code_blocks(markdown: str, source: str = "README.md") -> list[Block]:
             continue
         options = _options(marker.group(1), f"{source}:{start}") if marker else {}
         options.setdefault("stack", lang == "python")
-        blocks.append(Block(start + 1, lang, "\n".join(body) + "\n", **options))  # type: ignore[arg-type]
+        blocks.append(Block(start + 1, lang, "\n".join(body) + "\n", **options))  # type: ignore[arg-type]  # _options checks the keys
     return blocks
 
 
@@ -270,7 +270,10 @@ def test_a_marker_on_a_block_that_does_not_run_is_an_error() -> None:
         (Block(1, "python", "raise SystemExit(3)\n"), 3),
         (Block(1, "python", "import asyncio\nawait asyncio.sleep(0)\n"), 0),  # top-level await
         (Block(1, "sh", "sleep 30\n", timeout_s=1.0), 1),  # over its timeout
-        (Block(1, "sh", "sleep 30\n", background_s=0.5, timeout_s=5.0), 0),  # stopped by SIGINT
+        # Stopped by SIGINT. `exec`: a SIGINT that lands between bash's fork of `sleep` and the
+        # exec would be taken by bash's handler in the child and lost, and bash waits for its
+        # foreground child before acting on its own (this flaked under load with a plain `sleep`).
+        (Block(1, "sh", "exec sleep 30\n", background_s=0.5, timeout_s=5.0), 0),
         (Block(1, "sh", "true\n", background_s=2.0), 1),  # a server that does not stay up
     ],
 )

@@ -32,7 +32,7 @@ def _plant(
 
 
 def _lowest(state: list[float]) -> float:
-    return CONTACT.lowest_point_m(state[2], tuple(state[6:10]))  # type: ignore[arg-type]
+    return CONTACT.lowest_point_m(state[2], tuple(state[6:10]))  # type: ignore[arg-type]  # four elements: a Quat
 
 
 def _energy(state: list[float]) -> float:
@@ -42,7 +42,7 @@ def _energy(state: list[float]) -> float:
     rot = 0.5 * (wx * (j00 * wx + j01 * wy + j02 * wz) + wy * (j10 * wx + j11 * wy + j12 * wz)
                  + wz * (j20 * wx + j21 * wy + j22 * wz))  # fmt: skip
     lin = 0.5 * AF.mass_kg * sum(v * v for v in state[3:6])
-    c20, c21, c22 = to_dcm(tuple(state[6:10]))[2]  # type: ignore[arg-type]
+    c20, c21, c22 = to_dcm(tuple(state[6:10]))[2]  # type: ignore[arg-type]  # four elements: a Quat
     spring = sum(0.5 * CONTACT.stiffness_npm * d * d for x, y, z in CONTACT.corners_flu_m
                  if (d := -(state[2] + c20 * x + c21 * y + c22 * z)) > 0.0)  # fmt: skip
     return lin + rot + AF.mass_kg * AF.gravity_mps2 * state[2] + spring

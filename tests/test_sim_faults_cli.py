@@ -53,7 +53,7 @@ def test_start_line_names_every_fault(fofro):
     try:
         ready, _, _ = select.select([proc.stderr], [], [], 60.0)  # a hung sim, not a slow start
         assert ready, "no start line"
-        line = proc.stderr.readline()  # type: ignore[union-attr]
+        line = proc.stderr.readline()  # type: ignore[union-attr]  # started with stderr=PIPE
         for part in ("fofro-realistic (mass=+10%)", "rotor 11 fails at 5 s", "rotor 3 fails at 7.5 s",
                      "wind 1,2,0 m/s NED", "light turbulence (seed 4)", "state noise 0.01 m, 0.2°",
                      "state delay 3 ms"):  # fmt: skip

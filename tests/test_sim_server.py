@@ -115,7 +115,7 @@ class Sim:
         )  # fmt: skip
         ready, _, _ = select.select([self.proc.stderr], [], [], 60.0)
         assert ready, "fofro sim printed no start line"
-        line = self.proc.stderr.readline()  # type: ignore[union-attr]
+        line = self.proc.stderr.readline()  # type: ignore[union-attr]  # started with stderr=PIPE
         assert "listening on udp 127.0.0.1:" in line, line
         self.port = int(line.split("127.0.0.1:")[1].split(",")[0])
 
@@ -333,7 +333,7 @@ def test_session_number_and_counter_reports(sim_factory) -> None:
     assert [n for n, _ in reports] == names * groups  # whole reports, the final one last
     # At most one periodic report per second the sim ran, then the final one.
     stats = sim.stats()
-    assert 1 <= groups - 1 <= stats["wall_time_s"] // COUNTERS_PERIOD_S  # type: ignore[operator]
+    assert 1 <= groups - 1 <= stats["wall_time_s"] // COUNTERS_PERIOD_S  # type: ignore[operator]  # stats() values are JSON
     sim_steps = [v for n, v in reports if n == "SIM_STEPS"]
     assert sim_steps[0] > 0 and sim_steps == sorted(sim_steps)  # the final one: every step
     assert sim_steps[-1] == steps == stats["steps"]
@@ -419,8 +419,8 @@ def test_paced_mode_keeps_the_clock_when_answers_stop(sim_factory) -> None:
     assert stats["late"] >= received - 1 >= 0
     # Every release after the first is one period, stepped or about to be: the histogram
     # keeps counting while answers are missing.
-    periods = stats["period"]["periods"]  # type: ignore[index]
-    assert stats["steps"] - 1 <= periods <= stats["steps"]  # type: ignore[operator]
+    periods = stats["period"]["periods"]  # type: ignore[index]  # stats() values are JSON
+    assert stats["steps"] - 1 <= periods <= stats["steps"]  # type: ignore[operator]  # stats() values are JSON
 
 
 class FakeLink:
@@ -546,7 +546,7 @@ def test_a_stop_request_is_seen_within_the_idle_poll(monkeypatch) -> None:
     link.inbox.clear()  # no FC
     monkeypatch.setattr(server_module, "time", link)
     monkeypatch.setattr(server_module, "select", link)
-    server = SimServer(RigidBodyPlant(AF), link)  # type: ignore[arg-type]
+    server = SimServer(RigidBodyPlant(AF), link)  # type: ignore[arg-type]  # a fake link, duck-typed
     requested = link.now + 1.234
     real_select = link.select
 

@@ -2,6 +2,11 @@
 
 Exit codes (:mod:`fofro_core.cliutil`): 0 done, 1 the vehicle refused, failed or timed out,
 2 bad usage or bad input (nothing is sent then).
+
+The module is long because it is the whole ``fofro gcs`` command tree (status, arming, modes,
+targets, parameters, missions, fences, signing): each action is its argparse declaration and a
+handler of a few lines over the client, and the argument types they share. The protocol logic
+is in :mod:`ground`.
 """
 
 from __future__ import annotations
