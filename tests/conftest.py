@@ -21,6 +21,14 @@ from fofro_fc.recording import STEP_FIELDS, STEP_RECORD, Kind
 from ground.client import GroundClient
 from sim_bridge.plant import Disturbances
 
+# A suite started in the background by a shell without job control (`cmd &` in a script, as
+# CI runners and nohup do) inherits SIGINT ignored, and so would every process it starts: the
+# tests that stop a child with SIGINT, as Ctrl-C does, would then wait for it in vain. A
+# handler (unlike SIG_IGN) is reset to the default in a child, so restoring Python's own makes
+# every child take SIGINT again (tests/test_suite_signals.py).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # A `fofro` run that has not finished by then is hung, not slow: the longest (`fofro paper`,
 # 12 s of flight) takes ~10 s on an idle core and stays well inside this with both cores busy.
 FOFRO_TIMEOUT_S = 180.0

@@ -161,7 +161,11 @@ def test_sitl_without_a_log_serves_foxglove_and_writes_no_file(tmp_path: Path, f
             if client is not None:
                 client.close()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        try:
+            _, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            fofro.stop(proc)  # never leave a stack running after its test
+            raise
     assert proc.returncode == 130, err
     assert f"live Foxglove view on ws://127.0.0.1:{port}" in err
     assert list(tmp_path.rglob("*")) == [], "--no-log wrote files"

@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from fofro.cli import main
+from fofro.stack import free_udp_port
 from fofro_core.signing import SignatureCheck, Verdict, sign_outgoing, timestamp_now
 from ground import GroundClient
 from ground.errors import GroundError, VehicleTimeout
@@ -80,9 +81,7 @@ class SigningPeer:
 
 @pytest.fixture
 def gcs_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_udp_port()
 
 
 def test_signed_client_signs_commands_and_takes_signed_answers(gcs_port):

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 import pytest
 
 from fofro.link_proxy import Impairment, LinkProxy
+from fofro.stack import free_udp_port
 
 
 def _socket() -> socket.socket:
@@ -169,9 +170,7 @@ def test_cli_refuses_bad_values_naming_them(args: list[str], needle: str, fofro)
 
 def test_cli_relays_and_prints_its_counters_when_stopped(fofro) -> None:
     target = _socket()
-    listen = _socket()
-    port = listen.getsockname()[1]
-    listen.close()
+    port = free_udp_port()
     proc = fofro.popen(
         "link-proxy", "--listen", f"127.0.0.1:{port}",
         "--to", f"127.0.0.1:{target.getsockname()[1]}", "--dup", "100",
@@ -185,6 +184,10 @@ def test_cli_relays_and_prints_its_counters_when_stopped(fofro) -> None:
         assert [d for d, _ in _receive(target, 2)] == [b"ping", b"ping"]
     finally:
         proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10)
+        try:
+            _, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            fofro.stop(proc)  # never leave the relay running after its test
+            raise
     assert proc.returncode == 0
     assert "client→target: received 1, sent 2, dropped 0, duplicated 1" in err

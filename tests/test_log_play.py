@@ -195,8 +195,8 @@ def test_bad_destination_is_one_line(
 
 def test_ctrl_c_stops_cleanly(short_flight_log: Path, fofro) -> None:
     """SIGINT while playing: exit 130 and a count of the frames sent that matches what
-    arrived. At 0.1× the 6-s log plays for a minute, so that a loaded machine that delays this
-    test after the first frame cannot let the play finish first (at 1× it once did)."""
+    arrived. At 0.1× the 6-s log plays for a minute: however long a loaded machine delays
+    this test after the first frame, the play is still going when the signal lands."""
     rx = Receiver()
     try:
         proc = fofro.popen(

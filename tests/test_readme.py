@@ -270,9 +270,9 @@ def test_a_marker_on_a_block_that_does_not_run_is_an_error() -> None:
         (Block(1, "python", "raise SystemExit(3)\n"), 3),
         (Block(1, "python", "import asyncio\nawait asyncio.sleep(0)\n"), 0),  # top-level await
         (Block(1, "sh", "sleep 30\n", timeout_s=1.0), 1),  # over its timeout
-        # Stopped by SIGINT. `exec`: a SIGINT that lands between bash's fork of `sleep` and the
-        # exec would be taken by bash's handler in the child and lost, and bash waits for its
-        # foreground child before acting on its own (this flaked under load with a plain `sleep`).
+        # Stopped by SIGINT. `exec`, so that sleep takes the signal itself: one that landed
+        # between bash's fork of sleep and its exec would be taken by bash's handler in the
+        # child and lost, and bash waits for its foreground child before acting on its own.
         (Block(1, "sh", "exec sleep 30\n", background_s=0.5, timeout_s=5.0), 0),
         (Block(1, "sh", "true\n", background_s=2.0), 1),  # a server that does not stay up
     ],
