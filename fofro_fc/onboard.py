@@ -25,8 +25,8 @@ which the loop answers by resetting to a disarmed vehicle at the new state; the 
 and counters are :mod:`fofro_fc.link_health`'s. A control step fails safe: whatever raises
 inside it, the state is answered for its time with the rotors stopped (a simulator in lockstep
 waits for that answer), the vehicle disarms, and the fault is told once and logged with its
-traceback. A logger that dies is told once too, and the flight goes on. (The module is a little
-over 400 lines: it is where all of these are wired, and each wiring is a few lines.)
+traceback. A logger that dies is told once too, and the flight goes on. (The module is about
+500 lines: it is where all of these are wired, and each wiring is a few lines.)
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ STEP ``mode`` and ``armed`` fields) are shaded on every panel.
 Long logs are decimated for drawing (at most :data:`MAX_PLOT_POINTS` points per line), but
 error statistics are computed on every step.
 
-The module is a little over 400 lines because it holds one function per figure, each a panel
+The module is about 500 lines because it holds one function per figure, each a panel
 layout over the same decimated step columns and helpers; the specialised figures live beside
 it (:mod:`logs.actuator_plot`, :mod:`logs.whatif_plot`).
 """

@@ -37,7 +37,7 @@ log holds them.
 
 Anything that arrives on the socket is counted and never stops the loop.
 
-(The module is a little over 400 lines: it is the one loop that paces, answers and counts;
+(The module is about 450 lines: it is the one loop that paces, answers and counts;
 the session, resend policy, sensing and period statistics are in modules of their own.)
 """
 
