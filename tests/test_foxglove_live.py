@@ -70,7 +70,13 @@ class FoxgloveClient:
         self._topics: dict[int, str] = {}
 
     def _json(self, op: str) -> dict:
-        message = json.loads(self.ws.recv(timeout=10))
+        """The next JSON message, which must be ``op``. Binary messages before it are skipped:
+        the server broadcasts the vehicle's time (binary) from the publishing thread, so under
+        load one can come between serverInfo and advertise (it did, and json.loads got bytes)."""
+        deadline = time.monotonic() + 10.0
+        while isinstance(frame := self.ws.recv(timeout=max(0.0, deadline - time.monotonic())), bytes):
+            pass
+        message = json.loads(frame)
         assert message["op"] == op, message
         return message
 
