@@ -22,6 +22,10 @@ pytestmark = pytest.mark.timeout(90)
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "missions"
 
 
+# In real time, as MAVProxy is used. In lockstep the telemetry comes several times faster than
+# MAVProxy reads it on a loaded machine: its socket dropped 2101 datagrams, the MISSION_COUNT
+# that `wp list` waits for among them, and the test failed.
+@pytest.mark.sitl_speed("1")
 def test_mavproxy_wp_load_and_list(sitl_stack, tmp_path):
     stack, gcs_port = sitl_stack
     plan_file = tmp_path / "square.waypoints"
