@@ -77,6 +77,17 @@ class FofroCommand:
         """Stop a :meth:`popen` process (:func:`stop_process`); its exit code."""
         return stop_process(proc, grace_s)
 
+    @staticmethod
+    def finish(proc: subprocess.Popen, timeout_s: float) -> tuple[Any, Any]:
+        """``proc.communicate()`` within ``timeout_s``, for a process told to stop. One still
+        running then is stopped (:func:`stop_process`) before TimeoutExpired goes on, so a
+        test never leaves it behind (one that ignored its SIGINT once ran on for good)."""
+        try:
+            return proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            stop_process(proc)
+            raise
+
     def __call__(
         self,
         *args: str,

@@ -167,11 +167,7 @@ def test_sitl_without_a_log_serves_foxglove_and_writes_no_file(tmp_path: Path, f
             if client is not None:
                 client.close()
         proc.send_signal(signal.SIGINT)
-        try:
-            _, err = proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            fofro.stop(proc)  # never leave a stack running after its test
-            raise
+        _, err = fofro.finish(proc, timeout_s=30)
     assert proc.returncode == 130, err
     assert f"live Foxglove view on ws://127.0.0.1:{port}" in err
     assert list(tmp_path.rglob("*")) == [], "--no-log wrote files"

@@ -184,10 +184,6 @@ def test_cli_relays_and_prints_its_counters_when_stopped(fofro) -> None:
         assert [d for d, _ in _receive(target, 2)] == [b"ping", b"ping"]
     finally:
         proc.send_signal(signal.SIGTERM)
-        try:
-            _, err = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            fofro.stop(proc)  # never leave the relay running after its test
-            raise
+        _, err = fofro.finish(proc, timeout_s=10)
     assert proc.returncode == 0
     assert "client→target: received 1, sent 2, dropped 0, duplicated 1" in err
