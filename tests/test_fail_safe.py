@@ -45,21 +45,31 @@ def alive(pid: int) -> bool:
     return info is not None and info[1] != "Z"
 
 
-def descendants(root: int) -> dict[int, str]:
-    """Living descendants of ``root``: PID → command line."""
-    children: dict[int, list[int]] = {}
+def _children(parent: int) -> dict[int, list[str]]:
+    """Living children of ``parent``: PID → argument vector."""
+    found = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             info = _parent_and_state(int(entry.name))
-            if info is not None and info[1] != "Z":
-                children.setdefault(info[0], []).append(int(entry.name))
-    found: dict[int, str] = {}
-    todo = [root]
-    while todo:
-        for pid in children.get(todo.pop(), []):
-            with contextlib.suppress(OSError):
-                found[pid] = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-                todo.append(pid)
+            if info is not None and info[0] == parent and info[1] != "Z":
+                with contextlib.suppress(OSError):
+                    found[int(entry.name)] = (entry / "cmdline").read_bytes().decode().split("\0")[:-1]
+    return found
+
+
+def _sitl_parts(sitl_pid: int) -> dict[str, int]:
+    """The running parts of one ``fofro sitl``: its children ``python -m fofro sim|fc`` and the
+    FC's child ``python -m logs.sink``. Matched on the whole argument, and only among the
+    right parent's children, because a process forked but not yet exec'ed carries its parent's
+    command line: the FC's short-lived ``git rev-parse`` child once passed for the FC itself."""
+    found = {}
+    for pid, argv in _children(sitl_pid).items():
+        if argv[1:3] == ["-m", "fofro"] and argv[3:4] in (["sim"], ["fc"]):
+            found[argv[3]] = pid
+    if "fc" in found:
+        for pid, argv in _children(found["fc"]).items():
+            if argv[1:3] == ["-m", "logs.sink"]:
+                found["logger"] = pid
     return found
 
 
@@ -82,22 +92,17 @@ def sitl(fofro, *args: str, log_dir: Path) -> Iterator[tuple[subprocess.Popen[st
         "--sim-port", str(free_udp_port()), "--gcs-bind-port", str(free_udp_port()),
         "--gcs-out", f"127.0.0.1:{gcs_port}", stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    seen: dict[int, str] = {}
+    parts: dict[str, int] = {}
     try:
 
-        def parts() -> dict[str, int] | None:
-            seen.update(descendants(proc.pid))
-            found = {}
-            for pid, cmdline in seen.items():
-                for name, marker in (("sim", " sim "), ("fc", " fc "), ("logger", "logs.sink")):
-                    if marker in cmdline:
-                        found[name] = pid
-            return found if len(found) == 3 else None
+        def all_started() -> bool:
+            parts.update(_sitl_parts(proc.pid))
+            return len(parts) == 3
 
-        assert wait_for(lambda: parts() is not None, 30.0), f"sitl parts did not start: {seen}"
-        yield proc, gcs_port, parts() or {}
+        assert wait_for(all_started, 30.0), f"sitl parts did not start: {parts}"
+        yield proc, gcs_port, dict(parts)
     finally:
-        for pid in [proc.pid, *seen]:
+        for pid in [proc.pid, *parts.values()]:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         proc.wait(10)
