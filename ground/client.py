@@ -84,6 +84,11 @@ _EPOCH_GUARD_US = 10**15
 # Vehicle time going back by more than this means the vehicle restarted: follow it.
 _CLOCK_RESET_US = 1_000_000
 _RECV_POLL_S = 0.1  # how often blocked threads look at the closing flag
+# Asked of the kernel for the socket (Linux caps it at net.core.rmem_max and doubles it). The
+# default, 208 KiB, holds only 256 datagrams: 0.2 s of a lockstep vehicle's telemetry, so a
+# receive thread held off that long by a busy machine lost one-off messages such as
+# MISSION_ITEM_REACHED. 4 MiB holds about 10 000.
+RECEIVE_BUFFER_BYTES = 4 << 20
 _REASON_GRACE_S = 0.2  # how long a refusal waits for the STATUSTEXT saying why
 _STATUSTEXT_LOG = 200
 # How the vehicle words the refusal of a target (fofro_fc: "<what> refused: <reason>").
@@ -258,6 +263,7 @@ class GroundClient:
         self._heartbeat_period_s = heartbeat_period_s
 
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
         try:
             if kind == "udpin":
                 self._sock.bind((host, port))

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -31,6 +32,7 @@ from ground import (
     PositionTarget,
     VehicleTimeout,
 )
+from ground.client import RECEIVE_BUFFER_BYTES
 from ground.mission import fly_paper_mission
 
 pytestmark = pytest.mark.timeout(60)
@@ -336,6 +338,37 @@ def test_garbage_and_other_systems_are_ignored(link) -> None:
         client.arm()  # the receiver survived
     finally:
         sock.close()
+
+
+def _rmem_max() -> int:
+    try:
+        return int(Path("/proc/sys/net/core/rmem_max").read_text())
+    except OSError:
+        return 0
+
+
+@pytest.mark.skipif(_rmem_max() < RECEIVE_BUFFER_BYTES, reason="the kernel caps socket buffers lower")
+def test_a_burst_waits_in_the_socket_while_the_receiver_is_held_off() -> None:
+    """Before: the socket had the kernel's default buffer, 256 datagrams; under load a vehicle's
+    MISSION_ITEM_REACHED was lost with the others past it, and a mission's reached list had
+    gaps. Holding the client's lock stands for a receive thread that a busy machine does not
+    run: 3000 messages sent meanwhile must all arrive once it runs again."""
+    client = GroundClient("udpin:127.0.0.1:0")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        mav = M.MAVLink(None, 1, 1)
+        with client.subscribe("MISSION_ITEM_REACHED") as inbox:
+            with client._cond:  # the receive thread stops at its first message
+                for seq in range(3000):
+                    sock.sendto(
+                        M.MAVLink_mission_item_reached_message(seq).pack(mav),
+                        ("127.0.0.1", client.local_port),
+                    )
+            got = [inbox.get(timeout=10.0).seq for _ in range(3000)]
+        assert got == list(range(3000))
+    finally:
+        sock.close()
+        client.close()
 
 
 # --------------------------------------------------------------------------- commands
