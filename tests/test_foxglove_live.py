@@ -197,6 +197,13 @@ def test_live_messages_are_the_logs_messages(tmp_path: Path) -> None:
         client.subscribe(sorted(CHANNELS))
         received, finish = client.collect_in_background()
         try:
+            # The server takes a subscription on its own threads, and what it publishes before
+            # then is not this client's: a STATUSTEXT at arming once came too early (loaded run
+            # I). The first pose shows the subscriptions, sent in one message, are all in place.
+            deadline = time.monotonic() + 20.0
+            while not any(topic == "/vehicle/pose" for topic, _, _ in list(received)):
+                assert time.monotonic() < deadline, "no pose within 20 s of subscribing"
+                time.sleep(0.01)
             with GroundClient.connect(f"udpin:127.0.0.1:{gcs_port}", heartbeat_timeout_s=20.0) as gcs:
                 gcs.wait_until(lambda t: t.position_ned_m is not None, 10.0, what="first state")
                 gcs.arm()
