@@ -32,7 +32,10 @@ from fofro_fc.params import Parameters
 from fofro_fc.pose_reference import PoseReferenceGenerator
 from fofro_fc.setpoints import AttitudeSetpoint, PositionSetpoint
 
-STATE_MAX_AGE_S = 0.1  # pre-arm: state must be this fresh (vehicle time)
+# Pre-arm: the last state must be this fresh, in wall time (vehicle time stands still while the
+# sim is away); COM_SIM_LOSS_T's default. At 0.1 s, a loaded machine that held the sim off for
+# a tenth of a second would have refused arming.
+STATE_MAX_AGE_S = 0.5
 UPRIGHT_MAX_TILT_RAD = math.radians(45.0)
 COMMANDED_ATTITUDE_TOLERANCE_RAD = math.radians(10.0)
 AIRBORNE_CLIMB_M = 0.5  # above the last landed height: the vehicle is flying

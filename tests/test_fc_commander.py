@@ -106,10 +106,12 @@ def test_arm_refused_without_state():
 
 
 def test_arm_refused_with_stale_state():
+    """Stale is older than the sim-loss failsafe's default, 0.5 s of wall time. Before, it was
+    0.1 s: a loaded machine that held the sim off for 0.3 s would have refused arming."""
     r = Rig()
-    outcome, text = r.c.arm(0.25, state())
-    assert outcome is Outcome.DENIED and "0.25 s old" in text
-    assert r.c.arm(0.05, state())[0] is Outcome.ACCEPTED
+    outcome, text = r.c.arm(0.75, state())
+    assert outcome is Outcome.DENIED and "0.75 s old" in text
+    assert r.c.arm(0.3, state())[0] is Outcome.ACCEPTED
 
 
 def test_arm_refused_with_non_finite_state():
