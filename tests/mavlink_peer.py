@@ -2,13 +2,20 @@
 pymavlink's ``development`` dialect (common plus the standard-modes messages, and
 PROTOCOL_VERSION from :mod:`fofro_core.mavlink_ext`), a reader thread, and waits with
 wall-clock timeouts. It speaks exactly what a test sends, nothing else (no heartbeats unless
-asked), so a test sees the vehicle's protocol behaviour unfiltered."""
+asked), so a test sees the vehicle's protocol behaviour unfiltered.
+
+Times are the kernel's arrival stamps (``SO_TIMESTAMPNS``, the ``time.time()`` clock), and a
+wait's timeout is judged on them: a reader thread that a loaded machine holds off delivers
+late, but neither moves a message's time nor makes one that came in time count as too late.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import queue
+import select
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -18,17 +25,35 @@ from pymavlink.dialects.v20 import development as D
 
 import fofro_core.mavlink_ext  # noqa: F401  # registers PROTOCOL_VERSION with the development dialect
 
+# Linux's value (asm-generic/socket.h); Python 3.11's socket module does not name it.
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+# The most a wait outlasts its timeout while the reader is held off with what came in time.
+READER_LAG_S = 5.0
+
+
+def arrival_time(ancillary: list[tuple[int, int, bytes]]) -> float:
+    """The kernel's arrival stamp of a datagram (``time.time()`` clock), from ``recvmsg``'s
+    ancillary data on a socket with ``SO_TIMESTAMPNS`` set."""
+    for level, kind, raw in ancillary:
+        if (level, kind) == (socket.SOL_SOCKET, SO_TIMESTAMPNS):
+            sec, nsec = struct.unpack("qq", raw[:16])
+            return sec + nsec * 1e-9
+    raise AssertionError("no SO_TIMESTAMPNS stamp on the datagram")
+
 
 class RawGcs:
     def __init__(self, fc_port: int, system: int = 255, component: int = 190) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.sock.connect(("127.0.0.1", fc_port))
-        self.sock.settimeout(0.1)
+        self.sock.setblocking(False)
         self.packer = D.MAVLink(None, system, component)
         self.parser = D.MAVLink(None)
         self.parser.robust_parsing = True
         self.inbox: queue.Queue[tuple[float, Any]] = queue.Queue()
+        self._held: tuple[float, Any] | None = None  # came after a wait's deadline: the next one's
+        self._reading = threading.Lock()  # held from taking a datagram until its messages are in
         self.statustexts: list[str] = []  # every text, chunks joined, whatever the waits skip
         self._chunks: dict[int, list[str]] = {}
         self._closing = threading.Event()
@@ -37,16 +62,25 @@ class RawGcs:
 
     def _read(self) -> None:
         while not self._closing.is_set():
-            try:
-                data = self.sock.recv(65535)
-            except (TimeoutError, OSError):
-                continue
-            now = time.monotonic()
-            for msg in self.parser.parse_buffer(data) or ():
-                if msg.get_type() != "BAD_DATA" and msg.get_srcSystem() == 1:
-                    if msg.get_type() == "STATUSTEXT":
-                        self._text(msg)
-                    self.inbox.put((now, msg))
+            with contextlib.suppress(OSError):  # the socket closing
+                if not select.select([self.sock], [], [], 0.1)[0]:
+                    continue
+            with self._reading:
+                try:
+                    data, ancillary, _, _ = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
+                except OSError:  # nothing after all, ICMP from a port not open yet, or closing
+                    continue
+                now = arrival_time(ancillary)
+                for msg in self.parser.parse_buffer(data) or ():
+                    if msg.get_type() != "BAD_DATA" and msg.get_srcSystem() == 1:
+                        if msg.get_type() == "STATUSTEXT":
+                            self._text(msg)
+                        self.inbox.put((now, msg))
+
+    def _caught_up(self) -> bool:
+        """Every datagram that has arrived is in the inbox, and the inbox is empty."""
+        with self._reading:
+            return self.inbox.empty() and not select.select([self.sock], [], [], 0)[0]
 
     def _text(self, msg: Any) -> None:
         if msg.id == 0:
@@ -68,23 +102,36 @@ class RawGcs:
         raise TimeoutError(f"no HEARTBEAT from the FC within {timeout_s} s")
 
     def send(self, msg: Any) -> float:
+        """Send ``msg``; the time it went (``time.time()``, the clock of the arrival stamps)."""
         with contextlib.suppress(ConnectionRefusedError):  # ICMP: the FC's port was not open yet
             self.sock.send(msg.pack(self.packer))
-        return time.monotonic()
+        return time.time()
 
     def wait(self, predicate: Callable[[Any], bool], timeout_s: float) -> tuple[float, Any] | None:
-        """The first message (with its arrival time) that ``predicate`` accepts, or None."""
-        deadline = time.monotonic() + timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                at, msg = self.inbox.get(timeout=min(left, 0.1))
-            except queue.Empty:
-                continue
+        """The first message that ``predicate`` accepts among those arriving within ``timeout_s``
+        from now, with its arrival time; None once the deadline has passed and everything that
+        came before it has been looked at. Messages passed over are dropped."""
+        deadline = time.time() + timeout_s
+        give_up = time.monotonic() + timeout_s + READER_LAG_S
+        while time.monotonic() < give_up:
+            if self._held is not None:
+                (at, msg), self._held = self._held, None
+            else:
+                try:
+                    at, msg = self.inbox.get(timeout=min(0.1, max(0.005, deadline - time.time())))
+                except queue.Empty:
+                    if time.time() > deadline and self._caught_up():
+                        return None
+                    continue
+            if at > deadline:
+                self._held = (at, msg)
+                return None
             if predicate(msg):
                 return at, msg
         return None
 
     def drain(self) -> None:
+        self._held = None
         while not self.inbox.empty():
             self.inbox.get_nowait()
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import struct
 import subprocess
 import threading
 import time
@@ -14,15 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mavlink_peer import SO_TIMESTAMPNS, arrival_time
 from pymavlink.dialects.v20 import common as mavlink
 
 from fofro_fc.recording import Kind
 from logs import play as play_module
 from logs.export import datagram
 from logs.mcap_log import read_log
-
-# Linux's value (asm-generic/socket.h); Python 3.11's socket module does not name it.
-SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 
 
 class Receiver:
@@ -48,13 +45,7 @@ class Receiver:
                 data, ancillary, _, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE(16))
             except TimeoutError:
                 continue
-            stamp = next(
-                sec + nsec * 1e-9
-                for level, kind, raw in ancillary
-                if (level, kind) == (socket.SOL_SOCKET, SO_TIMESTAMPNS)
-                for sec, nsec in [struct.unpack("qq", raw[:16])]
-            )
-            self.datagrams.append((stamp, data))
+            self.datagrams.append((arrival_time(ancillary), data))
 
     def wait_for(self, count: int, timeout_s: float = 60.0) -> None:
         """Until ``count`` datagrams are in (they are all in the socket buffer already)."""

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from mavlink_peer import SO_TIMESTAMPNS, arrival_time
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.generator.mavcrc import x25crc
 
@@ -50,9 +51,11 @@ class Peer:
     def __init__(self, port: int, system: int = 1) -> None:
         self.sim = ("127.0.0.1", port)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.sock.bind(("127.0.0.1", 0))
         self.mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=1)
         self.reports: list[mavlink2.MAVLink_message] = []
+        self.arrival = math.nan  # when the last ODOMETRY arrived: the kernel's stamp, time.time()
 
     def send(self, msg: mavlink2.MAVLink_message) -> None:
         self.sock.sendto(msg.pack(self.mav), self.sim)
@@ -70,11 +73,12 @@ class Peer:
         while (remaining := deadline - time.monotonic()) > 0:
             self.sock.settimeout(remaining)
             try:
-                data, _ = self.sock.recvfrom(2048)
+                data, ancillary, _, _ = self.sock.recvmsg(2048, socket.CMSG_SPACE(16))
             except TimeoutError:
                 return None
             msgs = mavlink2.MAVLink(None).parse_buffer(data) or []
             if len(msgs) == 1 and msgs[0].get_type() == "ODOMETRY":
+                self.arrival = arrival_time(ancillary)
                 return msgs[0]
             self.reports.extend(msgs)
         return None
@@ -399,20 +403,21 @@ def test_paced_mode_keeps_the_clock_when_answers_stop(sim_factory) -> None:
     """At 1× the sim keeps releasing states when the answers stop, each step counted late,
     and its clock never runs ahead of the wall clock. A busy machine can only make it slower
     (it then re-anchors rather than bursting), so these hold at any load; the exact schedule
-    is the fake-clock twin below. Duplication is off: with every answer missing, the automatic
+    is the fake-clock twin below. The wall clock is the states' kernel arrival stamps, which a
+    test held off by the load does not move. Duplication is off: with every answer missing, the automatic
     mode would start sending each state twice, and this counts one datagram per release."""
     sim, peer = sim_factory("--speed", "1", "--no-disturbances", "--duplicate", "off")
     peer.hello()
     msg = peer.odometry(timeout=30.0)
     for _ in range(50):
         msg = peer.step(msg)
-    start_t, start_wall = msg.time_usec, time.monotonic()
+    start_t, start_wall, start_arrival = msg.time_usec, time.monotonic(), peer.arrival
     received = 0
     while time.monotonic() - start_wall < 0.3:  # stop answering: states keep coming
         got = peer.odometry(timeout=30.0)
         assert got is not None and got.time_usec > msg.time_usec
         msg, received = got, received + 1
-    wall_s = time.monotonic() - start_wall
+    wall_s = peer.arrival - start_arrival
     assert (msg.time_usec - start_t) * 1e-6 <= wall_s + 0.002  # one period of slack each side
     assert sim.terminate()[0] == 0
     stats = sim.stats()
