@@ -77,7 +77,10 @@ def test_loss_duplication_and_reordering_never_double_or_skip_a_step(tmp_path: P
     sim, fc = counters["sim"], counters["fc"]
     assert 0 < sim["steps"] <= stats["steps"] and sim["resends"] <= stats["resends"]
     assert fc["repeated_states"] > 0  # resends, second copies and the proxy's duplicates
-    assert fc["late_states"] > 0  # the proxy held some states back behind newer ones
+    # Not asserted: late_states > 0. A state the proxy holds back is late at the FC only if a
+    # newer one overtook it, which in lockstep needs the sim to have resent and stepped since;
+    # whether that happened before the sim's last report depends on timing (loaded run N
+    # counted none). tests/test_fc_onboard.py counts a late state exactly.
     assert fc["refused_states"] == fc["time_jumps"] == fc["sim_sessions"] == 0
     text = format_info(read_log(log_path))
     assert f"resends {sim['resends']}" in text and f"repeated states {fc['repeated_states']}" in text
