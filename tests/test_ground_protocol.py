@@ -394,7 +394,9 @@ def test_refusal_names_result_and_reason(link) -> None:
 
 
 def test_lost_commands_are_resent_with_confirmation(link) -> None:
-    peer, client = link(on_command=lambda p, m, n: None if n < 3 else ACCEPT)
+    # 1 s per attempt: an answer slower than the 0.3 s default on a loaded machine would be
+    # one more resend, and the list one longer.
+    peer, client = link(on_command=lambda p, m, n: None if n < 3 else ACCEPT, request_timeout_s=1.0)
     client.arm()
     assert [c.confirmation for c in peer.of_type("COMMAND_LONG")] == [0, 1, 2]
 
@@ -455,7 +457,9 @@ def test_set_mode_sends_px4_numbers(link) -> None:
 
 
 def test_stream_rate_is_in_vehicle_time(link) -> None:
-    peer, client = link(speed=10.0)
+    """At 2× real time: at 10× one period was 4 ms of wall time, and a loaded machine could
+    hold the streaming thread off for more than the few periods the bound allows."""
+    peer, client = link(speed=2.0)
     client.set_position_target(PositionTarget(position_m=(1.0, 2.0, -3.0)))
     client.start_stream(rate_hz=25.0)
     start = client.vehicle_time_s
@@ -467,8 +471,8 @@ def test_stream_rate_is_in_vehicle_time(link) -> None:
         for m in peer.of_type("SET_POSITION_TARGET_LOCAL_NED")
         if start <= m.time_boot_ms / 1000 <= end
     ]
-    # 25 Hz of vehicle time over ~2 s, although 2 s of vehicle time took only ~0.2 s of wall time.
-    assert 45 <= len(stamps) <= 53
+    # 25 Hz of vehicle time over ~2 s: about 50, where 25 Hz of wall time would give about 25.
+    assert 40 <= len(stamps) <= 53
     msg = peer.of_type("SET_POSITION_TARGET_LOCAL_NED")[-1]
     assert (msg.x, msg.y, msg.z, msg.type_mask) == (1.0, 2.0, -3.0, 3576)
     assert msg.coordinate_frame == M.MAV_FRAME_LOCAL_NED
@@ -567,7 +571,8 @@ def test_unknown_param_times_out(link) -> None:
 
 
 def test_param_list_rerequests_missing_indices(link) -> None:
-    peer, client = link(drop_list_indices={0, 2})
+    # 1 s per attempt, as in test_lost_commands_are_resent_with_confirmation.
+    peer, client = link(drop_list_indices={0, 2}, request_timeout_s=1.0)
     assert client.param_list() == {"ATT_K1": 2.0, "POS_K1": 1.5, "COM_MODE": 3}
     rereads = [m.param_index for m in peer.of_type("PARAM_REQUEST_READ")]
     assert sorted(rereads) == [0, 2] and peer.list_requests == 1

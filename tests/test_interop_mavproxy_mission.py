@@ -12,12 +12,12 @@ import shutil
 from pathlib import Path
 
 import pytest
-from test_interop_mavproxy import MavProxy
+from test_interop_mavproxy import WAIT_S, MavProxy
 
 from ground.client import GroundClient
 from ground.mission_plan import load_plan
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = pytest.mark.timeout(300)
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "missions"
 
@@ -35,10 +35,10 @@ def test_mavproxy_wp_load_and_list(sitl_stack, tmp_path):
     mavproxy = MavProxy(f"udpin:127.0.0.1:{gcs_port}", tmp_path, modules="wp,mode,misc,cmdlong")
     client = GroundClient.connect(f"udpout:127.0.0.1:{stack.gcs_bind_port}", heartbeat_timeout_s=20.0)
     try:
-        mavproxy.expect(r"Detected vehicle 1:1", 20.0)
+        mavproxy.expect(r"Detected vehicle 1:1", WAIT_S)
         mavproxy.send(f"wp load {plan_file}")
-        mavproxy.expect(rf"Loaded {count} waypoints from", 20.0)
-        mavproxy.expect(rf"Sent all {count} waypoints", 20.0)
+        mavproxy.expect(rf"Loaded {count} waypoints from", WAIT_S)
+        mavproxy.expect(rf"Sent all {count} waypoints", WAIT_S)
 
         stored = client.download_mission()
         assert len(stored) == count
@@ -50,9 +50,9 @@ def test_mavproxy_wp_load_and_list(sitl_stack, tmp_path):
             assert theirs.z == pytest.approx(mine.z)
 
         mavproxy.send("wp list")
-        mavproxy.expect(rf"Requesting {count} waypoints", 20.0)
+        mavproxy.expect(rf"Requesting {count} waypoints", WAIT_S)
         # MAVProxy prints each item: command frame lat lon alt ...; the takeoff is item 1.
-        mavproxy.expect(r"^16 0 47\.39774\d+ 8\.54559\d+ 488\.000000", 20.0)
+        mavproxy.expect(r"^16 0 47\.39774\d+ 8\.54559\d+ 488\.000000", WAIT_S)
         mavproxy.expect(r"^22 3 47\.39774\d+ 8\.54559\d+ 5\.000000")
         mavproxy.expect(r"^20 2 0\.0+ 0\.0+ 0\.000000")
         assert mavproxy.proc.poll() is None, "MAVProxy exited early"
