@@ -1,10 +1,12 @@
 """Runs one README code block the way a reader would, for tests/test_readme.py.
 
-``python tests/readme_runner.py LANG BLOCK_FILE [--stack] [--timeout S] [--background S]``,
+``python tests/readme_runner.py LANG BLOCK_FILE [--stack [--stack-speed N]] [--timeout S]
+[--background S]``,
 run by the test inside a network namespace of its own (``unshare --net``), so that the block
 and the stack use the README's default ports (4560, 14580, 14550, 14540, 8765) without
 meeting anything else on the machine. Here it brings the namespace's loopback up, starts a
-lockstep stack (``fofro sim`` + ``fofro fc`` at ``--speed max``, default ports) if asked, runs
+stack (``fofro sim`` + ``fofro fc``, lockstep at ``--speed max`` unless ``--stack-speed`` says
+otherwise, default ports) if asked, runs
 the block in the current directory, stops the stack, and exits with the block's status:
 
 - ``python``: the block as a script; a block with top-level ``await`` (MAVSDK's) runs in an
@@ -78,6 +80,7 @@ def main() -> int:
     parser.add_argument("lang", choices=("python", "sh"))
     parser.add_argument("block", type=Path)
     parser.add_argument("--stack", action="store_true")
+    parser.add_argument("--stack-speed", default="max")
     parser.add_argument("--timeout", type=float, default=120.0)
     parser.add_argument("--background", type=float)
     args = parser.parse_args()
@@ -86,7 +89,7 @@ def main() -> int:
     if args.stack:
         from fofro.stack import Stack
 
-        stack = Stack(speed="max", sim_port=4560, gcs_bind_port=14580).start()
+        stack = Stack(speed=args.stack_speed, sim_port=4560, gcs_bind_port=14580).start()
         time.sleep(0.5)  # both bound; the block itself waits for the first heartbeat
     try:
         code = _run(_command(args.lang, args.block), args.timeout, args.background)

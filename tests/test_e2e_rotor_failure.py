@@ -36,7 +36,7 @@ pytestmark = pytest.mark.timeout(240)
 
 AF = airframe.realistic()
 HOVER_NED = (0.0, 0.0, -5.0)
-FAIL_AT_S = 5.0
+FAIL_AT_S = 8.0  # vehicle time; the climb to the hover must be done by then, however long connecting took
 WATCH_S = 8.0  # after the failure
 MOTOR_OUTPUTS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 

@@ -56,6 +56,7 @@ class Block:
     code: str
     skip: str | None = None
     stack: bool = False
+    stack_speed: str = "max"  # the stack's --speed
     timeout_s: float = DEFAULT_TIMEOUT_S
     background_s: float | None = None
 
@@ -140,7 +141,7 @@ def run_block(block: Block, cwd: Path) -> subprocess.CompletedProcess[str]:
     cmd = ["unshare", "--net", sys.executable, str(RUNNER), block.lang, str(path)]
     cmd += ["--timeout", str(block.timeout_s)]
     if block.stack:
-        cmd.append("--stack")
+        cmd += ["--stack", "--stack-speed", block.stack_speed]
     if block.background_s is not None:
         cmd += ["--background", str(block.background_s)]
     # The reader's shell: this environment's python and fofro first on PATH.
@@ -192,9 +193,12 @@ def test_the_readme_has_blocks_to_run() -> None:
 @NEEDS_NAMESPACE
 def test_the_minimal_pymavlink_ground_station_flies_holds_and_lands(tmp_path: Path) -> None:
     """Heartbeats, a target stream before OFFBOARD, 5 m held in OFFBOARD, LAND, disarmed: the
-    script checks each itself and exits 1 if one fails."""
+    script checks each itself and exits 1 if one fails. In real time, as against `fofro sitl`:
+    the script sends each command once, and in lockstep a loaded machine can make mavutil's
+    socket (the kernel's default buffer) drop the COMMAND_ACK among the faster telemetry."""
     snippet = readme_block("def spin(seconds)")
-    done = run_block(Block(snippet.line, "python", snippet.code, stack=True, timeout_s=120.0), tmp_path)
+    block = Block(snippet.line, "python", snippet.code, stack=True, stack_speed="1", timeout_s=120.0)
+    done = run_block(block, tmp_path)
     assert done.returncode == 0, done.stdout + done.stderr
     lines = done.stdout.splitlines()
     assert lines[:3] == ["armed", "OFFBOARD: climbing to 5 m", "held 5 m for 5 s; landing"]
