@@ -13,7 +13,10 @@ with one seeded random stream, so a run is reproducible for a given order of arr
 - delay: every datagram leaves ``delay_s`` after it arrived.
 
 The relay is single-threaded (one ``select`` loop with a timer queue) and never blocks on a
-send: a datagram that cannot be sent is counted and dropped, as a network would.
+send: a datagram that cannot be sent is counted and dropped, as a network would. Without a
+delay a datagram leaves as soon as it is read, without the queue: in a lockstep bench the
+relay shares a core with the sim and the FC, so what it spends per datagram is taken from
+them (and a real network's loss costs no CPU at all).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from fofro_core.udp_link import Address
 
 MAX_CLIENTS = 64  # upstream sockets kept; the least recently active one is closed beyond this
 CLIENT_IDLE_S = 30.0  # a client silent this long (wall time) loses its upstream socket
+EXPIRY_PERIOD_S = 1.0  # how often idle clients are looked for
 REORDER_HOLD_S = 0.05  # a held datagram leaves after this if no other overtakes it
 RECV_BYTES = 65535
 
@@ -121,6 +125,8 @@ class LinkProxy:
         self.address: Address = self._listener.getsockname()
         self._by_client: dict[Address, _Upstream] = {}
         self._by_socket: dict[socket.socket, _Upstream] = {}
+        self._readable: list[socket.socket] = [self._listener]  # what select() waits on
+        self._next_expiry = clock() + EXPIRY_PERIOD_S
         # (due time, sequence, socket, payload, destination, counters): the timer queue of
         # datagrams to send; the sequence keeps equal due times in arrival order.
         self._queue: list[tuple[float, int, socket.socket, bytes, Address, DirectionCounters]] = []
@@ -154,16 +160,20 @@ class LinkProxy:
             wait = max(0.0, min(wait, self._queue[0][0] - now))
         if self._held:
             wait = max(0.0, min(wait, min(h[4] for h in self._held.values()) - now))
-        readable, _, _ = select.select([self._listener, *self._by_socket], [], [], wait)
+        readable, _, _ = select.select(self._readable, [], [], wait)
         now = self._clock()
         for sock in readable:
             if sock is self._listener:
                 self._drain(sock, now, upstream=None)
             else:
                 self._drain(sock, now, upstream=self._by_socket.get(sock))
-        self._release_held(now)
-        self._send_due(now)
-        self._expire(now)
+        if self._held:
+            self._release_held(now)
+        if self._queue:
+            self._send_due(now)
+        if now >= self._next_expiry:
+            self._next_expiry = now + EXPIRY_PERIOD_S
+            self._expire(now)
 
     # -- relaying ---------------------------------------------------------------------------
 
@@ -195,12 +205,14 @@ class LinkProxy:
             up = _Upstream(client, sock, now)
             self._by_client[client] = up
             self._by_socket[sock] = up
+            self._readable.append(sock)
             self.counters.clients += 1
         return up
 
     def _drop_client(self, up: _Upstream) -> None:
         del self._by_client[up.client]
         del self._by_socket[up.sock]
+        self._readable.remove(up.sock)
         up.sock.close()
 
     def _expire(self, now: float) -> None:
@@ -246,6 +258,9 @@ class LinkProxy:
     def _schedule(
         self, due: float, sock: socket.socket, data: bytes, dest: Address, counters: DirectionCounters
     ) -> None:
+        if not self.impairment.delay_s:
+            _send(sock, data, dest, counters)  # nothing waits in the queue without a delay
+            return
         self._sequence += 1
         heapq.heappush(self._queue, (due, self._sequence, sock, data, dest, counters))
 
@@ -253,8 +268,12 @@ class LinkProxy:
         queue = self._queue
         while queue and queue[0][0] <= now:
             _, _, sock, data, dest, counters = heapq.heappop(queue)
-            try:
-                sock.sendto(data, dest)
-                counters.sent += 1
-            except OSError:
-                counters.send_errors += 1
+            _send(sock, data, dest, counters)
+
+
+def _send(sock: socket.socket, data: bytes, dest: Address, counters: DirectionCounters) -> None:
+    try:
+        sock.sendto(data, dest)
+        counters.sent += 1
+    except OSError:
+        counters.send_errors += 1

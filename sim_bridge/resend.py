@@ -27,7 +27,10 @@ the round trip can come close, and sending every state twice turns P = 19 % into
   loss. (Sampling unresent rounds only, Karn's rule, cuts the distribution off at the
   timeout itself, which then creeps down to the floor.) Consecutive resends of one state back
   off exponentially up to :data:`CEILING_S`, so a dead FC costs 50 datagrams a second, not
-  thousands. A fixed timeout can be configured instead.
+  thousands. A fixed timeout can be configured instead. Until the first estimate every lost
+  datagram costs the ceiling, 20 ms (at 10 % loss each way, 80 rounds of 0.15 ms took
+  0.3 s), so the first estimate comes after :data:`FIRST_WINDOW` clean rounds, each later
+  one after a full window.
 - :class:`Duplication`: "on" sends every state twice, "off" once, "auto" twice only while the
   measured round loss (copies sent that got no answer, over a window of states) is above
   :data:`AUTO_ON_LOSS`, once again when it falls below :data:`AUTO_OFF_LOSS`: doubling costs
@@ -44,6 +47,7 @@ MARGIN = 1.1  # a candidate timeout lies this far above the measured round trip 
 FLOOR_S = 0.0003
 CEILING_S = 0.020  # also the timeout before the first round trips are measured
 RTT_WINDOW = 64  # clean rounds per update of the timeout
+FIRST_WINDOW = 8  # clean rounds before the first update
 DUPLICATION_MODES = ("auto", "on", "off")
 AUTO_WINDOW = 128  # states per loss estimate: at 10 % loss each way it is ±4 % after 128
 AUTO_ON_LOSS = 0.06  # the round loss above which "auto" doubles the states
@@ -82,10 +86,11 @@ class ResendTimer:
         round that lost nothing (see the module docstring)."""
         samples = self._samples
         samples.append(rtt_s)
-        if len(samples) >= RTT_WINDOW:
+        n = len(samples)
+        if n >= RTT_WINDOW or (n >= FIRST_WINDOW and self.median_rtt_s is None):
             samples.sort()
-            self.median_rtt_s, self.max_rtt_s = samples[RTT_WINDOW // 2], samples[-1]
-            self.round_loss = self._losses / (self._losses + RTT_WINDOW)
+            self.median_rtt_s, self.max_rtt_s = samples[n // 2], samples[-1]
+            self.round_loss = self._losses / (self._losses + n)
             if self.fixed_s is None:
                 self.base_s = min(CEILING_S, max(FLOOR_S, best_timeout(samples, self.round_loss)))
             samples.clear()

@@ -12,6 +12,7 @@ from sim_bridge.resend import (
     AUTO_ON_LOSS,
     AUTO_WINDOW,
     CEILING_S,
+    FIRST_WINDOW,
     FLOOR_S,
     MARGIN,
     RTT_WINDOW,
@@ -54,15 +55,34 @@ def test_without_loss_it_waits_out_the_slowest_round_and_under_loss_comes_closer
     assert best_timeout(rtts, 0.19) == pytest.approx(MARGIN * 0.0001)
 
 
-def test_the_timer_updates_from_a_window_of_clean_rounds_and_its_losses() -> None:
+def test_the_first_estimate_comes_after_a_few_clean_rounds() -> None:
+    """Until the first estimate every loss costs the 20 ms ceiling: when it took a full window
+    of 64 clean rounds, a lockstep run at 10 % loss each way spent its first 0.3 s on about
+    80 steps (a bench window that began at arming lost 7 % of its real-time factor)."""
     timer = ResendTimer()
     assert timer.timeout_s(0) == CEILING_S  # nothing measured yet
+    timer.record_loss()
+    timer.record_loss()
+    for _ in range(FIRST_WINDOW - 1):
+        timer.record(0.0005)
+    assert timer.timeout_s(0) == CEILING_S
+    timer.record(0.0005)
+    assert timer.round_loss == pytest.approx(2 / (2 + FIRST_WINDOW))
+    assert timer.median_rtt_s == 0.0005
+    assert timer.timeout_s(0) == pytest.approx(MARGIN * 0.0005)
+
+
+def test_the_timer_updates_from_a_window_of_clean_rounds_and_its_losses() -> None:
+    timer = ResendTimer()
+    for _ in range(FIRST_WINDOW):
+        timer.record(0.001)  # the first, quick estimate
+    assert timer.timeout_s(0) == pytest.approx(MARGIN * 0.001)
     rtts = [0.002 if i % 10 == 0 else 0.0005 for i in range(RTT_WINDOW)]
     for _ in range(16):
         timer.record_loss()
     for r in rtts[:-1]:
         timer.record(r)
-    assert timer.timeout_s(0) == CEILING_S  # the window is not full yet
+    assert timer.timeout_s(0) == pytest.approx(MARGIN * 0.001)  # the window is not full yet
     timer.record(rtts[-1])
     assert timer.round_loss == pytest.approx(16 / (16 + RTT_WINDOW))
     assert (timer.median_rtt_s, timer.max_rtt_s) == (0.0005, 0.002)
