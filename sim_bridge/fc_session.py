@@ -93,7 +93,8 @@ class FcSession:
         self.peer: Address | None = None
         self._peer_heard = -math.inf  # perf_counter of the FC's last valid frame
         self._answers = 0  # answers to the pending or an earlier state since the last step
-        self.last_duplicate_usec = -1  # the state the last duplicate answer named
+        self._duplicate_usec = -1  # the state the last duplicate answer named
+        self._duplicate_run = 0  # ... and how many duplicates in a row named it
 
     def admit(self, addr: Address) -> bool:
         """A valid frame from system 1 came from ``addr``: is it the FC this session serves?"""
@@ -116,10 +117,16 @@ class FcSession:
         if time_usec < pending_usec and time_usec % dt_us == 0:
             self._answers += 1
             self.counters.duplicates += 1
-            self.last_duplicate_usec = time_usec
+            if time_usec != self._duplicate_usec:
+                self._duplicate_usec, self._duplicate_run = time_usec, 0
+            self._duplicate_run += 1
         else:
             self.counters.stale += 1
         return False
+
+    def duplicates_of(self, time_usec: int) -> int:
+        """Duplicate answers naming ``time_usec`` since a duplicate last named another state."""
+        return self._duplicate_run if time_usec == self._duplicate_usec else 0
 
     def take_answers(self) -> int:
         """Answers (to the pending state or an earlier one) since the last call."""

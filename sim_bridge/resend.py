@@ -22,10 +22,12 @@ the round trip can come close, and sending every state twice turns P = 19 % into
   up to 40 % more CPU per step than with a fixed 20 ms; a timeout above the tail alone
   recovered that but halved the factor under 10 % loss.) The sample is unbiased: a round
   answered without a resend counts with its time from the first send, and so does a resent
-  one whose first answer turns out to have been on its way (a second answer to the same
-  state follows: the resend was spurious); a round that really lost a datagram counts as a
-  loss. (Sampling unresent rounds only, Karn's rule, cuts the distribution off at the
-  timeout itself, which then creeps down to the floor.) Consecutive resends of one state back
+  one whose first answer turns out to have been on its way (more answers to the same state
+  follow than its resends alone could bring, copies × resends: the first send was answered
+  too, and the resend was spurious); a round that really lost a datagram counts as a loss.
+  (Sampling unresent rounds only, Karn's rule, cuts the distribution off at the timeout
+  itself, which then creeps down to the floor: a doubling sim, whose resends bring two
+  answers each, did that while only a second answer counted.) Consecutive resends of one state back
   off exponentially up to :data:`CEILING_S`, so a dead FC costs 50 datagrams a second, not
   thousands. A fixed timeout can be configured instead. Until the first estimate every lost
   datagram costs the ceiling, 20 ms (at 10 % loss each way, 80 rounds of 0.15 ms took

@@ -183,10 +183,11 @@ class SimServer:
     def _run_lockstep(self) -> None:
         timer, duplication, counters, fc = self.resend, self.duplication, self.counters, self.fc
         perf = time.perf_counter
-        # (time_usec, round trip) of the last state stepped after a resend: if a second answer
-        # to it comes, the first was only slow and the round trip a true one, else the round
-        # lost a datagram (resend.py).
-        resent: tuple[int, float] | None = None
+        # (time_usec, round trip, copies its resends sent) of the last state stepped after a
+        # resend: once its answers (the one that stepped, then duplicates) outnumber those
+        # copies, its first send was answered, only late, and the round trip is a true one;
+        # else the round lost a datagram (resend.py).
+        resent: tuple[int, float, int] | None = None
         while not self._done():
             packet = self._pack_state()
             # Before the send: on a shared core the receiver can run before sendto returns.
@@ -206,7 +207,7 @@ class SimServer:
                     deadline = perf() + timer.timeout_s(attempt)
                 else:
                     rotors = self._accept(*got)
-                    if resent is not None and fc.last_duplicate_usec == resent[0]:
+                    if resent is not None and fc.duplicates_of(resent[0]) >= resent[2]:
                         timer.record(resent[1])
                         resent = None
             if rotors is not None:
@@ -216,10 +217,8 @@ class SimServer:
                     resent = None
                 if attempt == 0:
                     timer.record(round_trip)
-                elif sent == attempt + 1:
-                    resent = (self.time_usec, round_trip)  # one copy per send: can tell
                 else:
-                    timer.record_loss()
+                    resent = (self.time_usec, round_trip, sent - sent // (attempt + 1))
                 duplication.count(sent, fc.take_answers())
                 self.plant.step(rotors)
                 self._step += 1

@@ -233,14 +233,17 @@ def test_resends_back_off_when_the_fc_is_gone(sim_factory) -> None:
     )
 
 
-def test_a_slow_fc_raises_the_timeout_instead_of_drawing_resends(sim_factory) -> None:
+@pytest.mark.parametrize("duplicate", ["off", "on"])
+def test_a_slow_fc_raises_the_timeout_instead_of_drawing_resends(sim_factory, duplicate: str) -> None:
     """When one round in eight takes twice the ceiling of the timeout (the FC busy, or off the
-    core), the resends they draw turn out spurious (the first answer was only late and a second
-    one follows), their rounds count as round trips, and the timeout rises to wait them out, up
-    to its ceiling (resend.py). Sampling only the rounds without a resend would see none of them
-    and keep the timeout near 1 ms. Slower than the ceiling, the slow rounds draw resends
-    whatever the quick rounds measured on a busy machine."""
-    sim, peer = sim_factory("--timeout", "auto", "--duplicate", "off")
+    core), the resends they draw turn out spurious (the first answer was only late, and more
+    answers follow than the resends alone could bring), their rounds count as round trips, and
+    the timeout rises to wait them out, up to its ceiling (resend.py). Sampling only the rounds
+    without a resend would see none of them and keep the timeout near 1 ms; so did a doubling
+    sim, which took every resent round for a loss. Slower than the ceiling, the slow rounds
+    draw resends whatever the quick rounds measured on a busy machine. The peer answers every
+    copy, as the FC does."""
+    sim, peer = sim_factory("--timeout", "auto", "--duplicate", duplicate)
     peer.hello()
     msg = peer.odometry()
     for _ in range(80):  # a first window of quick rounds: the timeout comes down
@@ -251,7 +254,7 @@ def test_a_slow_fc_raises_the_timeout_instead_of_drawing_resends(sim_factory) ->
         msg = peer.step(msg)
     assert sim.terminate()[0] == 0
     stats = sim.stats()
-    assert stats["resends"] > 0  # the slow rounds drew resends, which were answered twice
+    assert stats["resends"] > 0  # the slow rounds drew resends, which were answered too
     assert stats["resend_timeout_s"] == pytest.approx(CEILING_S)  # waits out all it can
 
 
