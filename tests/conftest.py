@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from fofro.inprocess import PaperRun, run_paper_scenario
 from fofro.stack import Stack, free_udp_port
@@ -28,6 +29,13 @@ from sim_bridge.plant import Disturbances
 # every child take SIGINT again (tests/test_suite_signals.py).
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+# The property tests draw the same examples in every run, so that the suite passes or fails the
+# same way each time: a randomly drawn example once failed one loaded run in twenty (a
+# tolerance, tests/test_hover_feasibility.py). HYPOTHESIS_PROFILE=explore draws new ones.
+settings.register_profile("suite", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "suite"))
 
 # A `fofro` run that has not finished by then is hung, not slow: the longest (`fofro paper`,
 # 12 s of flight) takes ~10 s on an idle core and stays well inside this with both cores busy.

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fofro_core import airframe
@@ -133,6 +133,9 @@ MARGIN_CACHE: dict = {}
     rotvec=st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3),
     min_margin=st.sampled_from([0.0, 0.005, 0.02]),
 )
+# Found by a loaded suite run: a target 1.4e-6 rad from a boundary, where the step back below
+# is 1.4e-10 rad and the margin there 1.2e-12, both below the tolerance of the checks.
+@example(name="paper", rotor=5, rotvec=[1e-06, 1e-06, 0.0], min_margin=0.0)
 def test_nearest_hover_attitude_against_brute_force(name, rotor, rotvec, min_margin):
     af = AIRFRAMES[name]
     target = normalized(exp_map(tuple(rotvec)))
@@ -159,9 +162,10 @@ def test_nearest_hover_attitude_against_brute_force(name, rotor, rotvec, min_mar
         assert hover.angle_rad <= brute + 1e-9
         assert brute - hover.angle_rad <= 2.0 * SPACING
     if hover.angle_rad > 0.0:
-        # Just short of it, along the same geodesic, the margin is not there yet.
+        # Just short of it, along the same geodesic, the margin is not there yet (to within the
+        # 1e-9 it is met to above).
         nearer = np.array(hover.up_flu) + 1e-4 * (u_t - np.array(hover.up_flu))
-        assert hover_margin(af, nearer / np.linalg.norm(nearer), {rotor}) < min_margin
+        assert hover_margin(af, nearer / np.linalg.norm(nearer), {rotor}) < min_margin + 1e-9
 
 
 def test_a_target_that_hovers_is_kept():
