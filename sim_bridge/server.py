@@ -213,12 +213,12 @@ class SimServer:
             if rotors is not None:
                 round_trip = perf() - first_send
                 if resent is not None:
-                    timer.record_loss()  # no second answer came to the resent state before
+                    timer.record_loss()  # the resent state's answers never outnumbered those copies
                     resent = None
                 if attempt == 0:
                     timer.record(round_trip)
                 else:
-                    resent = (self.time_usec, round_trip, sent - sent // (attempt + 1))
+                    resent = (self.time_usec, round_trip, duplication.copies * attempt)
                 duplication.count(sent, fc.take_answers())
                 self.plant.step(rotors)
                 self._step += 1
